@@ -1,0 +1,324 @@
+"""Vertical rail irregularity profiles: spectra, random harmonic profiles, tabulated profiles.
+
+Sign convention: the irregularity ``r(x)`` is the vertical deviation of the rail
+surface from its ideal line, positive **downward** (a dip is positive), and
+``x`` is the distance along the track from the bridge entry [m], negative on
+the approach.
+
+Spectra are one-sided in the spatial circular frequency ``Omega = 2 pi / lambda``
+[rad/m]. Each carries its own normalisation: the profile variance is
+``variance_factor * integral S(Omega) dOmega`` over the band. For the German
+spectrum as used by the paper the factor is ``1 / (2 pi)`` (FACTS.md §3, which
+gives the 1.14 / 1.55 / 1.87 mm standard deviations); for the FRA spectra it is
+1 (the usual US convention). Never mix constants of two conventions.
+
+References
+----------
+.. [1] Claus, H., Schiehlen, W. (1998). Modeling and simulation of railway bogie
+   structural vibrations. Vehicle System Dynamics 29(S1), 538-552.
+.. [2] Paper text §2.5, eqs. (11)-(12); FACTS.md §3.
+.. [3] Hamid, A., Yang, T.-L. (1981), FRA track classes (as quoted in Frýba 1996).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = [
+    "GERMAN_QR0",
+    "GERMAN_QR1",
+    "Spectrum",
+    "german_psd",
+    "fra_psd",
+    "german_spectrum",
+    "fra_spectrum",
+    "HarmonicProfiles",
+    "TabulatedProfile",
+    "harmonic_profiles",
+    "read_profile_csv",
+    "profile_std",
+]
+
+#: German spectrum roughness for high-quality rails (a = 0) [m], Claus & Schiehlen 1998.
+GERMAN_QR0 = 5.923e-7
+#: German spectrum roughness for poor rails (a = 1) [m].
+GERMAN_QR1 = 15.861e-7
+GERMAN_OMEGA_C = 0.8246  # rad/m
+GERMAN_OMEGA_R = 0.0206  # rad/m
+
+#: FRA class 1..6 roughness A_v [cm^2 rad/m] (FACTS.md §3).
+FRA_AV_CM2 = {1: 1.2107, 2: 1.0181, 3: 0.6816, 4: 0.5376, 5: 0.2095, 6: 0.0339}
+FRA_OMEGA_C = 0.8245  # rad/m
+FRA_K = 0.25
+
+
+def german_psd(omega: np.ndarray, quality: float = 1.0) -> np.ndarray:
+    """German vertical track PSD with the paper's roughness interpolation.
+
+    ``S = Qr Omega_c^2 / ((Omega_r^2 + Omega^2)(Omega_c^2 + Omega^2))`` with
+    ``Qr(a) = Qr0 + a (Qr1 - Qr0)``.
+
+    Parameters
+    ----------
+    omega : array_like
+        Spatial circular frequency [rad/m].
+    quality : float
+        Rail quality a [-]: 0 good ... 1 poor (values outside extrapolate).
+
+    Returns
+    -------
+    numpy.ndarray
+        One-sided PSD [m^2 / (rad/m)], to be used with variance factor 1/(2 pi).
+    """
+    omega = np.asarray(omega, float)
+    qr = GERMAN_QR0 + quality * (GERMAN_QR1 - GERMAN_QR0)
+    return qr * GERMAN_OMEGA_C**2 / ((GERMAN_OMEGA_R**2 + omega**2) * (GERMAN_OMEGA_C**2 + omega**2))
+
+
+def fra_psd(omega: np.ndarray, track_class: int = 6) -> np.ndarray:
+    """US FRA track-class vertical profile PSD.
+
+    ``S = k A_v Omega_c^2 / (Omega^2 (Omega^2 + Omega_c^2))``, ``k = 0.25``.
+
+    Parameters
+    ----------
+    omega : array_like
+        Spatial circular frequency [rad/m].
+    track_class : int
+        FRA class 1 (worst) ... 6 (best).
+
+    Returns
+    -------
+    numpy.ndarray
+        One-sided PSD [m^2 / (rad/m)], variance factor 1.
+    """
+    if track_class not in FRA_AV_CM2:
+        raise InputError(f"irregularity.quality: FRA class must be 1..6, got {track_class!r}")
+    omega = np.asarray(omega, float)
+    av = FRA_AV_CM2[track_class] * 1e-4  # cm^2 rad/m -> m^2 rad/m
+    return FRA_K * av * FRA_OMEGA_C**2 / (omega**2 * (omega**2 + FRA_OMEGA_C**2))
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """A track PSD with its band and normalisation.
+
+    Attributes
+    ----------
+    name : str
+    parameter : float
+        Rail quality a (German) or track class (FRA).
+    wavelengths : (float, float)
+        Shortest and longest wavelength [m].
+    variance_factor : float
+        Profile variance = factor * integral of S over the band.
+    """
+
+    name: str
+    parameter: float
+    wavelengths: tuple[float, float]
+    variance_factor: float
+
+    def __call__(self, omega: np.ndarray) -> np.ndarray:
+        if self.name == "german":
+            return german_psd(omega, self.parameter)
+        return fra_psd(omega, int(self.parameter))
+
+    @property
+    def band(self) -> tuple[float, float]:
+        """Spatial circular frequency band (Omega_min, Omega_max) [rad/m]."""
+        lo, hi = self.wavelengths
+        return 2 * math.pi / hi, 2 * math.pi / lo
+
+    def variance(self, n: int = 200001) -> float:
+        """Profile variance over the band [m^2] (trapezoidal integral)."""
+        om = np.linspace(*self.band, n)
+        return self.variance_factor * float(np.trapezoid(self(om), om))
+
+
+def german_spectrum(quality: float = 1.0, wavelengths: tuple[float, float] = (2.0, 100.0)) -> Spectrum:
+    """The paper's spectrum: German PSD, a = ``quality``, wavelengths 2-100 m by default."""
+    return Spectrum("german", float(quality), _check_band(wavelengths), 1.0 / (2.0 * math.pi))
+
+
+def fra_spectrum(track_class: int = 6,
+                 wavelengths: tuple[float, float] = (1.524, 304.8)) -> Spectrum:
+    """FRA class ``track_class`` spectrum, wavelengths 1.524-304.8 m by default."""
+    fra_psd(np.array([1.0]), track_class)  # validates the class
+    return Spectrum("fra", float(track_class), _check_band(wavelengths), 1.0)
+
+
+def _check_band(wavelengths: tuple[float, float]) -> tuple[float, float]:
+    lo, hi = (float(w) for w in wavelengths)
+    if not (0 < lo < hi and math.isfinite(hi)):
+        raise InputError(f"irregularity.wavelengths: need 0 < shortest < longest [m], got {wavelengths}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class HarmonicProfiles:
+    """Random profiles by harmonic superposition, one row of phases per profile.
+
+    ``r_p(x) = sum_j A_j cos(Omega_j x + phi_pj)``, paper eq. (12) with the
+    amplitudes normalised as in FACTS.md §3.
+
+    Attributes
+    ----------
+    omega : ndarray (J,)
+        Spatial circular frequencies [rad/m], evenly spaced over the band.
+    amplitude : ndarray (J,)
+        Amplitudes A_j [m].
+    phase : ndarray (P, J)
+        Phases [rad], uniform on [0, 2 pi).
+    """
+
+    omega: np.ndarray
+    amplitude: np.ndarray
+    phase: np.ndarray
+
+    @property
+    def n_profiles(self) -> int:
+        return self.phase.shape[0]
+
+    def scaled(self, factor: float) -> HarmonicProfiles:
+        """The same profiles multiplied by ``factor``."""
+        return HarmonicProfiles(self.omega, self.amplitude * factor, self.phase)
+
+    def evaluate(self, x: np.ndarray, derivative: int = 0, chunk: int = 4096) -> np.ndarray:
+        """Profile values or x-derivatives at ``x``.
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            Positions [m].
+        derivative : {0, 1, 2}
+        chunk : int
+            Positions per block (bounds memory).
+
+        Returns
+        -------
+        numpy.ndarray (n, P)
+            ``r`` [m], ``dr/dx`` [-] or ``d2r/dx2`` [1/m].
+        """
+        x = np.atleast_1d(np.asarray(x, float))
+        coef = self.amplitude * (1j * self.omega) ** derivative  # (J,)
+        c = coef[None, :] * np.exp(1j * self.phase)  # (P, J)
+        out = np.empty((x.size, self.n_profiles))
+        for s in range(0, x.size, chunk):
+            e = np.exp(1j * np.outer(x[s:s + chunk], self.omega))  # (n, J)
+            out[s:s + chunk] = (e @ c.T).real
+        return out
+
+
+def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = 1000,
+                      seed: int | np.random.SeedSequence | None = 0,
+                      first_profile: int = 0) -> HarmonicProfiles:
+    """Draw random profiles from a spectrum.
+
+    Parameters
+    ----------
+    spectrum : Spectrum
+    n_profiles : int
+        Number of profiles P.
+    harmonics : int
+        Number of harmonics J (paper: 1000).
+    seed : int or SeedSequence
+        Root seed. Profile ``k`` draws its phases from
+        ``SeedSequence(seed).spawn``-style child ``k`` (``spawn_key=(k,)``),
+        so a profile depends only on (seed, k), never on how many are drawn.
+    first_profile : int
+        Index of the first profile (to draw profiles ``k0 .. k0 + P - 1``).
+
+    Returns
+    -------
+    HarmonicProfiles
+    """
+    if n_profiles < 0 or harmonics < 1:
+        raise InputError("irregularity: need profiles >= 0 and harmonics >= 1")
+    om_lo, om_hi = spectrum.band
+    omega = np.linspace(om_lo, om_hi, harmonics)
+    d_omega = (om_hi - om_lo) / (harmonics - 1) if harmonics > 1 else om_hi - om_lo
+    amplitude = np.sqrt(2.0 * spectrum.variance_factor * spectrum(omega) * d_omega)
+    root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    phase = np.empty((n_profiles, harmonics))
+    for i in range(n_profiles):
+        child = np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, first_profile + i))
+        phase[i] = np.random.default_rng(child).uniform(0.0, 2.0 * math.pi, harmonics)
+    return HarmonicProfiles(omega, amplitude, phase)
+
+
+@dataclass(frozen=True)
+class TabulatedProfile:
+    """A deterministic profile given at points (one profile).
+
+    Attributes
+    ----------
+    x : ndarray (n,)
+        Strictly increasing positions from the bridge entry [m].
+    r : ndarray (n,)
+        Irregularity [m], positive downward.
+    interpolation : {"linear", "cubic"}
+        ``linear``: straight segments, ``r''`` = 0 (kinks carry no wheel
+        impulse). ``cubic``: a C2 cubic spline (scipy ``CubicSpline``).
+    """
+
+    x: np.ndarray
+    r: np.ndarray
+    interpolation: str = "cubic"
+
+    n_profiles = 1
+
+    def evaluate(self, x: np.ndarray, derivative: int = 0) -> np.ndarray:
+        """Values or derivatives at ``x`` (0 outside the table), shape (n, 1)."""
+        x = np.atleast_1d(np.asarray(x, float))
+        inside = (x >= self.x[0]) & (x <= self.x[-1])
+        if self.interpolation == "linear":
+            if derivative == 0:
+                out = np.interp(x, self.x, self.r)
+            elif derivative == 1:
+                slope = np.diff(self.r) / np.diff(self.x)
+                idx = np.clip(np.searchsorted(self.x, x, side="right") - 1, 0, slope.size - 1)
+                out = slope[idx]
+            else:
+                out = np.zeros_like(x)
+        else:
+            from scipy.interpolate import CubicSpline
+
+            out = CubicSpline(self.x, self.r)(x, derivative)
+        return np.where(inside, out, 0.0)[:, None]
+
+
+def read_profile_csv(path: str | Path, interpolation: str = "cubic") -> TabulatedProfile:
+    """Read a profile CSV with columns ``x [m], r [m]`` (a header line is allowed)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"irregularity.profile_file: file not found: {path}")
+    try:
+        data = np.genfromtxt(path, delimiter=",", comments="#", dtype=float)
+    except ValueError as exc:
+        raise InputError(f"irregularity.profile_file: {path}: cannot read numbers ({exc})") from None
+    data = np.atleast_2d(data)
+    if data.ndim != 2 or data.shape[1] < 2:
+        raise InputError(f"irregularity.profile_file: {path}: need two columns x [m], r [m]")
+    if np.isnan(data[0]).all():
+        data = data[1:]
+    x, r = data[:, 0], data[:, 1]
+    if x.size < 2 or not np.all(np.isfinite(x)) or not np.all(np.isfinite(r)):
+        raise InputError(f"irregularity.profile_file: {path}: need >= 2 rows of finite numbers")
+    if np.any(np.diff(x) <= 0):
+        raise InputError(f"irregularity.profile_file: {path}: x must be strictly increasing [m]")
+    if interpolation not in ("linear", "cubic"):
+        raise InputError("irregularity.interpolation: must be 'linear' or 'cubic'")
+    return TabulatedProfile(x, r, interpolation)
+
+
+def profile_std(profiles: HarmonicProfiles, length: float = 1000.0, step: float = 0.05) -> np.ndarray:
+    """Standard deviation of each profile over ``[0, length]`` [m], sampled every ``step`` m."""
+    x = np.arange(0.0, length, step)
+    return profiles.evaluate(x).std(axis=0)

@@ -1,0 +1,365 @@
+"""The coupled vehicle–bridge system: assembly, initial state, time-step rule, NumPy path.
+
+Formulation (component mode synthesis, paper §2.4, after Biondi et al. 2005).
+The unknowns are the bridge modal coordinates ``q`` (N) and the internal DOFs
+``y0`` of every vehicle; the wheels are eliminated by the contact constraint
+(no lift-off, wheel and rail rigid)::
+
+    yw_i   = phi(xi_i) . q + r(xi_i)
+    yw_i'  = phi . q' + v phi' . q + v r'
+    yw_i'' = phi . q'' + 2 v phi' . q' + v^2 phi'' . q + v^2 r''
+
+with ``xi_i = x0_i + v t`` the position of axle i (``phi = 0`` off the bridge,
+where the track is rigid). Substituting into the vehicle equations
+(:mod:`railbridge.vehicles`) and the modal bridge equations
+``Mb q'' + Cb q' + Kb q = sum_i phi_i R_i`` gives the time-dependent system
+``M(t) y'' + C(t) y' + K(t) y = f(t)`` whose blocks are written out in
+:func:`assemble`. All terms of the constraint are kept, including the
+convective ones in ``v phi'`` and ``v^2 phi''`` and the wheelset inertia.
+
+Newmark's average acceleration rule (gamma = 1/2, beta = 1/4) is applied in
+acceleration form: with ``u~ = u + dt u' + dt^2/4 u''`` and
+``v~ = u' + dt/2 u''``, ``(M + dt/2 C + dt^2/4 K) a = f - C v~ - K u~`` at
+``t_{n+1}``. Vehicles are coupled only through the bridge modes, so the
+numba kernel (:mod:`railbridge.kernel`) condenses the constant vehicle blocks
+onto the N bridge modes (a Schur complement); this module keeps the plain dense
+path it is tested against.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bridge import Bridge
+from .irregularity import HarmonicProfiles, TabulatedProfile
+from .trains import Train
+from .vehicles import natural_frequencies
+
+__all__ = [
+    "CoupledSystem",
+    "WheelInput",
+    "build_system",
+    "auto_time_step",
+    "wheel_input",
+    "initial_state",
+    "assemble",
+    "integrate_numpy",
+    "STEPS_PER_PERIOD",
+]
+
+#: Default number of time steps per period of the fastest relevant vibration.
+STEPS_PER_PERIOD = 40
+
+
+@dataclass(frozen=True)
+class CoupledSystem:
+    """Arrays that define one bridge + train at one speed (the kernel's input)."""
+
+    span: float
+    speed: float
+    dt: float
+    n_steps: int
+    modal_mass: float
+    omega: np.ndarray  # (N,)
+    zeta: float
+    # vehicles
+    n_int: np.ndarray  # (V,) internal DOFs per vehicle
+    dof_off: np.ndarray  # (V,) offset of each vehicle's DOFs in the internal vector
+    ax_lo: np.ndarray  # (V,) first axle index of each vehicle
+    ax_hi: np.ndarray  # (V,) one past the last axle
+    m00: np.ndarray  # (V, n, n) padded
+    c00: np.ndarray
+    k00: np.ndarray
+    # axles
+    x0: np.ndarray  # (A,) axle positions at t = 0 [m]
+    mw: np.ndarray
+    kww: np.ndarray
+    cww: np.ndarray
+    static_loads: np.ndarray
+    k0w: np.ndarray  # (A, n) column of the vehicle's K0w for this axle
+    c0w: np.ndarray
+
+    @property
+    def n_modes(self) -> int:
+        return self.omega.size
+
+    @property
+    def n_internal(self) -> int:
+        return int(self.n_int.sum())
+
+    @property
+    def n_dof(self) -> int:
+        return self.n_modes + self.n_internal
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(self.n_steps + 1) * self.dt
+
+    def mode_shapes(self, x: np.ndarray, derivative: int = 0) -> np.ndarray:
+        """Mode shapes (or derivatives) at ``x``, zero off the bridge, shape x.shape + (N,)."""
+        x = np.asarray(x, float)
+        k = np.arange(1, self.n_modes + 1) * math.pi / self.span
+        arg = x[..., None] * k
+        out = [np.sin(arg), k * np.cos(arg), -(k**2) * np.sin(arg)][derivative]
+        inside = (x >= 0.0) & (x <= self.span)
+        return np.where(inside[..., None], out, 0.0)
+
+
+def vehicle_frequency_max(train: Train) -> float:
+    """Highest natural frequency of any vehicle of the train on a rigid rail [Hz]."""
+    fmax = 0.0
+    for v in {id(v): v for v in train.vehicles}.values():
+        for _, f, _ in natural_frequencies(v):
+            fmax = max(fmax, f)
+    return fmax
+
+
+def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_wavelength: float,
+                   steps_per_period: int = STEPS_PER_PERIOD) -> float:
+    """The automatic time step [s].
+
+    ``dt = 1 / (n * f_max)`` where ``n = steps_per_period`` and ``f_max`` is the
+    largest of: the highest bridge mode ``N^2 f1``, the highest vehicle natural
+    frequency (wheels fixed), and the highest excitation frequency of the
+    irregularity ``v / lambda_min``. Newmark's average acceleration rule has a
+    period error of about ``(omega dt)^2 / 12`` (0.2 % at n = 40) and the peak of
+    a sampled sine is missed by at most ``1 - cos(pi / n)`` (0.3 % at n = 40).
+    """
+    f_bridge = bridge.frequencies[-1]
+    f_vehicle = vehicle_frequency_max(train)
+    f_rail = speed / shortest_wavelength if shortest_wavelength > 0 else 0.0
+    return 1.0 / (steps_per_period * max(f_bridge, f_vehicle, f_rail))
+
+
+def build_system(bridge: Bridge, train: Train, speed: float, dt: float,
+                 approach: float = 0.0, free_vibration: float = 1.0) -> CoupledSystem:
+    """Assemble the kernel arrays for one speed.
+
+    The first axle starts ``approach`` metres before the bridge entry; the run
+    ends ``free_vibration`` seconds after the last axle has left the bridge.
+    """
+    if not (speed > 0 and math.isfinite(speed)):
+        raise ValueError(f"speed must be positive [m/s], got {speed!r}")
+    mats = train.matrices()
+    axles = train.axle_positions
+    x0 = -(approach + (axles - axles[0]))
+    t_end = (approach + (axles[-1] - axles[0]) + bridge.span) / speed + free_vibration
+    n_steps = int(math.ceil(t_end / dt - 1e-9))
+    nmax = max([m.n_internal for m in mats] + [1])
+    V, A = len(mats), axles.size
+    m00 = np.zeros((V, nmax, nmax))
+    c00, k00 = np.zeros_like(m00), np.zeros_like(m00)
+    k0w, c0w = np.zeros((A, nmax)), np.zeros((A, nmax))
+    n_int = np.array([m.n_internal for m in mats], np.int64)
+    dof_off = np.concatenate([[0], np.cumsum(n_int)[:-1]]).astype(np.int64)
+    n_ax = np.array([m.n_axles for m in mats], np.int64)
+    ax_lo = np.concatenate([[0], np.cumsum(n_ax)[:-1]]).astype(np.int64)
+    ax_hi = ax_lo + n_ax
+    for j, m in enumerate(mats):
+        n = m.n_internal
+        m00[j, :n, :n], c00[j, :n, :n], k00[j, :n, :n] = m.m00, m.c00, m.k00
+        k0w[ax_lo[j]:ax_hi[j], :n] = m.k0w.T
+        c0w[ax_lo[j]:ax_hi[j], :n] = m.c0w.T
+    cat = np.concatenate
+    return CoupledSystem(
+        span=bridge.span, speed=float(speed), dt=float(dt), n_steps=n_steps,
+        modal_mass=bridge.modal_mass, omega=bridge.angular_frequencies.astype(float),
+        zeta=bridge.damping, n_int=n_int, dof_off=dof_off, ax_lo=ax_lo, ax_hi=ax_hi,
+        m00=m00, c00=c00, k00=k00, x0=x0,
+        mw=cat([m.mww for m in mats]), kww=cat([m.kww for m in mats]),
+        cww=cat([m.cww for m in mats]), static_loads=cat([m.static_loads for m in mats]),
+        k0w=k0w, c0w=c0w,
+    )
+
+
+@dataclass(frozen=True)
+class WheelInput:
+    """Irregularity and its x-derivatives on a uniform grid, for every profile.
+
+    ``data[k, g, p]`` is ``d^k r / dx^k`` of profile p at ``x = x_start + g h``.
+    Both the kernel and the NumPy path interpolate it linearly, so they see
+    exactly the same excitation.
+    """
+
+    x_start: float
+    h: float
+    data: np.ndarray  # (3, G, P)
+
+    @property
+    def n_profiles(self) -> int:
+        return self.data.shape[2]
+
+    def at(self, x: np.ndarray) -> np.ndarray:
+        """Interpolated (3, len(x), P) values at positions x."""
+        s = (np.asarray(x, float) - self.x_start) / self.h
+        g = np.clip(np.floor(s).astype(np.int64), 0, self.data.shape[1] - 2)
+        w = (s - g)[None, :, None]
+        return (1 - w) * self.data[:, g, :] + w * self.data[:, g + 1, :]
+
+
+def wheel_input(profiles: HarmonicProfiles | TabulatedProfile | None, x_min: float, x_max: float,
+                h: float, reference: bool = True) -> WheelInput:
+    """Sample profiles on a grid covering ``[x_min, x_max]`` [m] with spacing h [m].
+
+    With ``reference=True`` column 0 is the perfect rail (all zeros) and the
+    profiles follow in columns 1..P.
+    """
+    n = int(math.ceil((x_max - x_min) / h)) + 2
+    x = x_min + h * np.arange(n)
+    parts = []
+    if reference:
+        parts.append(np.zeros((3, n, 1)))
+    if profiles is not None and profiles.n_profiles:
+        parts.append(np.stack([profiles.evaluate(x, d) for d in range(3)]))
+    data = np.ascontiguousarray(np.concatenate(parts, axis=2))
+    return WheelInput(float(x_min), float(h), data)
+
+
+def _vehicle_blocks(sys: CoupledSystem, j: int):
+    n = int(sys.n_int[j])
+    return (slice(sys.n_modes + sys.dof_off[j], sys.n_modes + sys.dof_off[j] + n),
+            range(sys.ax_lo[j], sys.ax_hi[j]), n)
+
+
+def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProfile | None,
+                  excitation: WheelInput, reference: bool = True) -> tuple[np.ndarray, ...]:
+    """Displacements, velocities and accelerations at t = 0, shape (n_dof, P).
+
+    The bridge is at rest (no axle is on it yet). Each vehicle starts in its
+    **stationary** response to the harmonic profile on the rigid approach,
+    computed exactly per harmonic from the vehicle's frequency response
+    ``(K00 + i w C00 - w^2 M00)^-1``: the vehicles arrive at the bridge already
+    excited and no start-up transient exists. For a tabulated profile the vehicle
+    starts in quasi-static equilibrium on the profile at rest. Accelerations
+    follow from the equations of motion at t = 0.
+    """
+    P = excitation.n_profiles
+    u = np.zeros((sys.n_dof, P))
+    vel = np.zeros((sys.n_dof, P))
+    col = slice(1, None) if reference else slice(None)
+    v = sys.speed
+    for j in range(sys.n_int.size):
+        rows, axr, n = _vehicle_blocks(sys, j)
+        if n == 0:
+            continue
+        m, c, k = sys.m00[j, :n, :n], sys.c00[j, :n, :n], sys.k00[j, :n, :n]
+        k0w, c0w = sys.k0w[list(axr), :n].T, sys.c0w[list(axr), :n].T  # (n, a)
+        x_ax = sys.x0[list(axr)]
+        if isinstance(profiles, HarmonicProfiles) and profiles.n_profiles:
+            w = profiles.omega * v  # temporal frequencies of the harmonics
+            # H(w) (-(k0w + i w c0w)) summed over the axles with their phase lags
+            dyn = k[None] + 1j * w[:, None, None] * c[None] - (w**2)[:, None, None] * m[None]
+            rhs = -(k0w[None] + 1j * w[:, None, None] * c0w[None])  # (J, n, a)
+            lag = np.exp(1j * np.outer(profiles.omega, x_ax))  # (J, a)
+            rhs = np.einsum("jna,ja->jn", rhs, lag) * profiles.amplitude[:, None]
+            e = np.linalg.solve(dyn, rhs[..., None])[..., 0]  # (J, n)
+            ph = np.exp(1j * profiles.phase)  # (P, J)
+            u[rows, col] = (ph @ e).real.T
+            vel[rows, col] = (ph @ (1j * w[:, None] * e)).real.T
+        elif profiles is not None and profiles.n_profiles:
+            r = excitation.at(x_ax)[0]  # (a, P)
+            u[rows, :] = -np.linalg.solve(k, k0w @ r)
+    mm, cc, kk = assemble(sys, 0.0)
+    f = force(sys, 0.0, excitation)
+    acc = np.linalg.solve(mm, f - cc @ vel - kk @ u)
+    return u, vel, acc
+
+
+def assemble(sys: CoupledSystem, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense ``M(t), C(t), K(t)`` of the coupled system (bridge modes first)."""
+    N, nd, v = sys.n_modes, sys.n_dof, sys.speed
+    mm, cc, kk = np.zeros((nd, nd)), np.zeros((nd, nd)), np.zeros((nd, nd))
+    b = slice(0, N)
+    mb = sys.modal_mass
+    mm[b, b] = np.diag(np.full(N, mb))
+    cc[b, b] = np.diag(2 * sys.zeta * mb * sys.omega)
+    kk[b, b] = np.diag(mb * sys.omega**2)
+    xi = sys.x0 + v * t
+    phi, dphi, ddphi = (sys.mode_shapes(xi, d) for d in range(3))
+    for j in range(sys.n_int.size):
+        rows, axr, n = _vehicle_blocks(sys, j)
+        mm[rows, rows] = sys.m00[j, :n, :n]
+        cc[rows, rows] = sys.c00[j, :n, :n]
+        kk[rows, rows] = sys.k00[j, :n, :n]
+        for i in axr:
+            p, dp, ddp = phi[i], dphi[i], ddphi[i]
+            mw, kw, cw = sys.mw[i], sys.kww[i], sys.cww[i]
+            kv, cv = sys.k0w[i, :n], sys.c0w[i, :n]
+            mm[b, b] += mw * np.outer(p, p)
+            cc[b, b] += np.outer(p, 2 * v * mw * dp + cw * p)
+            kk[b, b] += np.outer(p, mw * v**2 * ddp + cw * v * dp + kw * p)
+            cc[b, rows] += np.outer(p, cv)
+            kk[b, rows] += np.outer(p, kv)
+            cc[rows, b] += np.outer(cv, p)
+            kk[rows, b] += np.outer(kv, p) + np.outer(cv, v * dp)
+    # moving-force vehicles (n = 0) still load the bridge through f
+    return mm, cc, kk
+
+
+def force(sys: CoupledSystem, t: float, excitation: WheelInput) -> np.ndarray:
+    """Right-hand side ``f(t)`` for every profile, shape (n_dof, P)."""
+    N, v = sys.n_modes, sys.speed
+    xi = sys.x0 + v * t
+    phi = sys.mode_shapes(xi)
+    r, rp, rpp = excitation.at(xi)  # (A, P) each
+    f = np.zeros((sys.n_dof, excitation.n_profiles))
+    g = (sys.static_loads[:, None] - sys.mw[:, None] * v**2 * rpp - sys.kww[:, None] * r
+         - sys.cww[:, None] * v * rp)
+    f[:N] = phi.T @ g
+    for j in range(sys.n_int.size):
+        rows, axr, n = _vehicle_blocks(sys, j)
+        for i in axr:
+            f[rows] -= np.outer(sys.k0w[i, :n], r[i]) + np.outer(sys.c0w[i, :n], v * rp[i])
+    return f
+
+
+def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
+                    points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
+    """Plain dense Newmark integration (the reference path for the kernel).
+
+    Returns the same dictionary as :func:`railbridge.kernel.integrate`.
+    """
+    u, vel, acc = (a.copy() for a in state0)
+    dt = sys.dt
+    N, P = sys.n_modes, excitation.n_profiles
+    shapes = sys.mode_shapes(points)  # (n_pts, N)
+    out = _empty_peaks(P)
+    hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else None
+    if record:
+        hist[0] = u[:N], vel[:N], acc[:N]
+    for step in range(1, sys.n_steps + 1):
+        t = step * dt
+        ut = u + dt * vel + dt * dt / 4 * acc
+        vt = vel + dt / 2 * acc
+        mm, cc, kk = assemble(sys, t)
+        rhs = force(sys, t, excitation) - cc @ vt - kk @ ut
+        acc = np.linalg.solve(mm + dt / 2 * cc + dt * dt / 4 * kk, rhs)
+        u = ut + dt * dt / 4 * acc
+        vel = vt + dt / 2 * acc
+        _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], step)
+        if record:
+            hist[step] = u[:N], vel[:N], acc[:N]
+    if record:
+        out["history"] = hist
+    return out
+
+
+def _empty_peaks(P: int) -> dict[str, np.ndarray]:
+    return {
+        "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
+        "deflection_point": np.zeros(P, np.int64), "deflection_step": np.zeros(P, np.int64),
+        "acceleration_point": np.zeros(P, np.int64), "acceleration_step": np.zeros(P, np.int64),
+    }
+
+
+def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, step: int) -> None:
+    for name, val in (("deflection", np.abs(w)), ("acceleration", np.abs(a))):
+        idx = np.argmax(val, axis=0)
+        best = val[idx, np.arange(val.shape[1])]
+        better = best > out[f"peak_{name}"]
+        out[f"peak_{name}"][better] = best[better]
+        out[f"{name}_point"][better] = idx[better]
+        out[f"{name}_step"][better] = step
