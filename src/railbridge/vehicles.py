@@ -294,7 +294,7 @@ class RailVehicle:
         # DOFs: 0 body z, 1 body pitch, 2/3 front bogie z/pitch, 4/5 rear bogie z/pitch,
         # 6..9 wheelsets front to rear. Offsets are positive toward the front.
         springs = []
-        for zb, tb, e in ((2, 3, a), (4, 5, -a)):
+        for zb, e in ((2, a), (4, -a)):
             springs.append(({0: 1.0, 1: e}, {zb: 1.0}, self.secondary_stiffness,
                             self.secondary_damping))
         wheel = 6

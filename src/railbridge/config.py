@@ -1,0 +1,216 @@
+"""Run configuration: pydantic models of the TOML file, with one-line errors.
+
+Every key, its unit and its default are listed in the README. The default
+configuration is the paper's case study (§3.1) with 150 profiles.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import InputError, format_validation_error, model_keys
+
+__all__ = ["RunConfig", "load_config", "config_from_dict"]
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BridgeConfig(_Strict):
+    """``[bridge]``: span [m], mass [kg], frequency [Hz], damping [-], modes."""
+
+    span: Pos = 30.0
+    mass: Pos = 9.47e5
+    frequency: Pos = 3.15
+    damping: Annotated[float, Field(ge=0, lt=1)] = 0.01
+    modes: Annotated[int, Field(ge=1, le=50)] = 5
+
+
+class TrainConfig(_Strict):
+    """``[train]``: a built-in ``name`` or a train ``file``; the vehicle ``model``."""
+
+    name: str | None = "railjet"
+    file: str | None = None
+    model: Literal["interaction", "moving-force"] = "interaction"
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TrainConfig:
+        if self.file is not None and self.name not in (None, "railjet"):
+            raise ValueError("give either name or file, not both")
+        return self
+
+
+class IrregularityConfig(_Strict):
+    """``[irregularity]``: spectrum and sampling of the random profiles."""
+
+    psd: Literal["german", "fra", "none"] = "german"
+    quality: float | None = None
+    amplitude: float | None = None
+    harmonics: Annotated[int, Field(ge=1, le=100000)] = 1000
+    wavelengths: tuple[Pos, Pos] | None = None
+    profile_file: str | None = None
+    interpolation: Literal["linear", "cubic"] = "cubic"
+
+    @field_validator("wavelengths")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not v[0] < v[1]:
+            raise ValueError("wavelengths must be [shortest, longest] with shortest < longest [m]")
+        return v
+
+    @model_validator(mode="after")
+    def _quality(self) -> IrregularityConfig:
+        if self.psd == "german" and self.quality is not None and not 0 <= self.quality <= 1:
+            raise ValueError("quality: the German rail quality a must be in [0, 1]")
+        if self.psd == "fra" and self.quality is not None and self.quality not in range(1, 7):
+            raise ValueError("quality: the FRA track class must be 1..6")
+        if self.amplitude is not None and self.amplitude < 0:
+            raise ValueError("amplitude: the scale factor must be >= 0")
+        return self
+
+
+class AnalysisConfig(_Strict):
+    """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
+
+    speeds: tuple[Pos, Pos, Pos] | list[Pos] = (10.0, 90.0, 1.0)
+    profiles: Annotated[int, Field(ge=0, le=1_000_000)] = 150
+    seed: Annotated[int, Field(ge=0)] = 2019
+    time_step: Literal["auto"] | Pos = "auto"
+    steps_per_period: Annotated[int, Field(ge=4, le=10000)] = 40
+    approach: NonNeg = 10.0
+    free_vibration: NonNeg = 1.0
+    points: Annotated[int, Field(ge=2, le=10001)] = 61
+
+    @field_validator("speeds", mode="before")
+    @classmethod
+    def _speeds(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
+            return tuple(v)
+        return v
+
+    def speed_values(self) -> list[float]:
+        """The speeds [m/s]: ``[start, stop, step]`` inclusive of stop."""
+        s = self.speeds
+        if isinstance(s, tuple):
+            start, stop, step = s
+            if stop < start:
+                raise InputError("analysis.speeds: stop must be >= start [m/s]")
+            n = int(round((stop - start) / step)) + 1
+            return [round(start + k * step, 10) for k in range(n) if start + k * step <= stop + 1e-9]
+        return list(s)
+
+
+class RunConfig(_Strict):
+    """A whole run configuration (``railbridge run CONFIG.toml``)."""
+
+    bridge: BridgeConfig = BridgeConfig()
+    train: TrainConfig = TrainConfig()
+    irregularity: IrregularityConfig = IrregularityConfig()
+    analysis: AnalysisConfig = AnalysisConfig()
+
+    def resolved(self) -> dict:
+        """Plain dict of every key with its value (for ``config.toml`` and attributes)."""
+        data = self.model_dump(mode="json")
+        irr = data["irregularity"]
+        if irr["quality"] is None:
+            irr["quality"] = 1.0 if irr["psd"] == "german" else 6
+        if irr["amplitude"] is None:
+            irr["amplitude"] = 1.0
+        if irr["wavelengths"] is None:
+            irr["wavelengths"] = [2.0, 100.0] if irr["psd"] != "fra" else [1.524, 304.8]
+        return _drop_none(data)
+
+
+def _drop_none(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _drop_none(v) for k, v in d.items() if v is not None}
+    return d
+
+
+_KEYS = model_keys(RunConfig, BridgeConfig, TrainConfig, IrregularityConfig, AnalysisConfig)
+
+
+def config_from_dict(data: dict, source: str = "config") -> RunConfig:
+    """Validate a parsed TOML dict."""
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(format_validation_error(exc, source, _KEYS)) from None
+
+
+def load_config(path: str | Path | None) -> RunConfig:
+    """Read and validate a run TOML file (None: the built-in default)."""
+    if path is None:
+        return RunConfig()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: config file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: malformed TOML: {exc}") from None
+    cfg = config_from_dict(data, str(path))
+    base = path.parent
+    # Relative file names are relative to the config file.
+    updates = {}
+    if cfg.train.file is not None and not Path(cfg.train.file).is_absolute():
+        updates["train"] = cfg.train.model_copy(update={"file": str(base / cfg.train.file)})
+    if cfg.irregularity.profile_file is not None and not Path(cfg.irregularity.profile_file).is_absolute():
+        updates["irregularity"] = cfg.irregularity.model_copy(
+            update={"profile_file": str(base / cfg.irregularity.profile_file)})
+    return cfg.model_copy(update=updates) if updates else cfg
+
+
+def build_run(cfg: RunConfig):
+    """Objects for :func:`railbridge.simulate.simulate` from a validated config.
+
+    Returns ``(bridge, train, profiles, speeds, kwargs)``; raises InputError
+    naming the key for anything the schema alone cannot check.
+    """
+    from .bridge import Bridge
+    from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles, read_profile_csv
+    from .trains import get_train, load_train
+
+    resolved = cfg.resolved()
+    b = cfg.bridge
+    bridge = Bridge(b.span, b.mass, b.frequency, b.damping, b.modes)
+    train = load_train(cfg.train.file) if cfg.train.file else get_train(cfg.train.name or "railjet")
+    irr, an = cfg.irregularity, cfg.analysis
+    speeds = an.speed_values()
+    if irr.profile_file is not None:
+        profiles = read_profile_csv(irr.profile_file, irr.interpolation)
+        lo, hi = float(profiles.x[0]), float(profiles.x[-1])
+        axles = train.axle_positions
+        need_lo = -(an.approach + axles[-1] - axles[0])
+        if lo > need_lo + 1e-9 or hi < bridge.span - 1e-9:
+            raise InputError(
+                f"irregularity.profile_file: {irr.profile_file}: covers x = {lo:g} .. {hi:g} m but "
+                f"the train runs over {need_lo:g} .. {bridge.span:g} m (approach + train length)")
+        if irr.amplitude is not None:
+            from .irregularity import TabulatedProfile
+            profiles = TabulatedProfile(profiles.x, profiles.r * irr.amplitude, profiles.interpolation)
+    elif irr.psd == "none" or an.profiles == 0:
+        profiles = None
+    else:
+        wl = tuple(resolved["irregularity"]["wavelengths"])
+        q = resolved["irregularity"]["quality"]
+        spec = german_spectrum(q, wl) if irr.psd == "german" else fra_spectrum(int(q), wl)
+        profiles = harmonic_profiles(spec, an.profiles, irr.harmonics, an.seed)
+        if resolved["irregularity"]["amplitude"] != 1.0:
+            profiles = profiles.scaled(resolved["irregularity"]["amplitude"])
+    kwargs = dict(model=cfg.train.model, time_step=an.time_step,
+                  steps_per_period=an.steps_per_period, approach=an.approach,
+                  free_vibration=an.free_vibration, points=an.points)
+    return bridge, train, profiles, speeds, kwargs

@@ -1,0 +1,257 @@
+"""One bridge + one train + speeds x profiles -> peak responses, as an xarray Dataset.
+
+Every speed is an independent run of the batched kernel that integrates all
+profiles and the perfect-rail reference together; speeds run in parallel
+threads (the kernel releases the GIL).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import xarray as xr
+
+from . import kernel
+from .bridge import Bridge
+from .irregularity import HarmonicProfiles, TabulatedProfile
+from .system import (
+    STEPS_PER_PERIOD,
+    WheelInput,
+    auto_time_step,
+    build_system,
+    initial_state,
+    integrate_numpy,
+    wheel_input,
+)
+from .trains import Train
+
+__all__ = ["simulate", "time_history", "DEFAULT_POINTS", "DEFAULT_APPROACH",
+           "DEFAULT_FREE_VIBRATION"]
+
+#: Default number of equally spaced evaluation points, support to support (every L/60).
+DEFAULT_POINTS = 61
+#: Default rigid approach before the bridge for the first axle [m].
+DEFAULT_APPROACH = 10.0
+#: Default free vibration after the last axle has left the bridge [s].
+DEFAULT_FREE_VIBRATION = 1.0
+
+Profiles = HarmonicProfiles | TabulatedProfile | None
+
+
+def _grid_step(profiles: Profiles, shortest_wavelength: float | None) -> float:
+    if isinstance(profiles, HarmonicProfiles):
+        lam = 2 * math.pi / float(profiles.omega.max())
+        return lam / 64.0  # linear interpolation error (pi/64)^2/8 = 0.03 % of r''
+    if isinstance(profiles, TabulatedProfile):
+        return float(min(0.01, np.diff(profiles.x).min() / 2))
+    return 0.25
+
+
+def _shortest_wavelength(profiles: Profiles) -> float:
+    if isinstance(profiles, HarmonicProfiles):
+        return 2 * math.pi / float(profiles.omega.max())
+    if isinstance(profiles, TabulatedProfile):
+        return 4 * float(np.diff(profiles.x).min())
+    return 0.0
+
+
+def simulate(
+    bridge: Bridge,
+    train: Train,
+    speeds: Sequence[float],
+    profiles: Profiles = None,
+    *,
+    model: str = "interaction",
+    time_step: float | str = "auto",
+    steps_per_period: int = STEPS_PER_PERIOD,
+    approach: float = DEFAULT_APPROACH,
+    free_vibration: float = DEFAULT_FREE_VIBRATION,
+    points: int = DEFAULT_POINTS,
+    backend: str = "numba",
+    workers: int | None = None,
+    batch: int = 256,
+    progress: Callable[[float], None] | None = None,
+) -> xr.Dataset:
+    """Peak bridge responses for every speed and profile, plus the perfect-rail reference.
+
+    Parameters
+    ----------
+    bridge : Bridge
+    train : Train
+    speeds : sequence of float
+        Train speeds [m/s].
+    profiles : HarmonicProfiles, TabulatedProfile or None
+        Rail irregularity profiles (None: perfect rails only).
+    model : {"interaction", "moving-force"}
+        Fully coupled vehicles, or the static axle loads as moving forces.
+    time_step : "auto" or float
+        Time step [s]; "auto" applies :func:`railbridge.system.auto_time_step`.
+    steps_per_period : int
+        Steps per period of the fastest vibration for the automatic rule.
+    approach : float
+        Rigid track run by the first axle before the bridge [m].
+    free_vibration : float
+        Time simulated after the last axle has left the bridge [s].
+    points : int
+        Number of equally spaced evaluation points from support to support.
+    backend : {"numba", "numpy"}
+        The compiled kernel or the plain NumPy path (slow; for checks).
+    workers : int, optional
+        Threads running speeds in parallel (default: CPU count).
+    batch : int
+        Maximum profiles integrated together (bounds memory).
+    progress : callable, optional
+        Called with the fraction of work done after each speed.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``peak_deflection(speed, profile)`` [m], ``peak_acceleration`` [m/s^2],
+        where (``*_position`` [m]) and when (``*_time`` [s]) each occurred,
+        ``reference_*`` for perfect rails, ``time_step(speed)`` [s].
+    """
+    if model not in ("interaction", "moving-force"):
+        raise ValueError(f"model must be 'interaction' or 'moving-force', got {model!r}")
+    speeds = np.asarray(speeds, float)
+    if speeds.ndim != 1 or speeds.size == 0 or np.any(~np.isfinite(speeds)) or np.any(speeds <= 0):
+        raise ValueError("speeds must be a non-empty list of positive numbers [m/s]")
+    if points < 2:
+        raise ValueError("points must be at least 2")
+    run_train = train.as_moving_forces() if model == "moving-force" else train
+    n_prof = profiles.n_profiles if profiles is not None else 0
+    # Moving forces do not see the rail: every profile equals the reference.
+    run_profiles = None if model == "moving-force" else profiles
+    x_pts = np.linspace(0.0, bridge.span, points)
+    lam = _shortest_wavelength(run_profiles)
+    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period)
+                    if time_step == "auto" else float(time_step) for v in speeds])
+    axles = run_train.axle_positions
+    span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
+    x_min = -(approach + axles[-1] - axles[0]) - 1.0
+    x_max = bridge.span + span_max + float(speeds.max() * dts.max()) + 1.0
+    h = _grid_step(run_profiles, lam)
+    batches = _batches(run_profiles, batch)
+    inputs = [wheel_input(b, x_min, x_max, h, reference=(k == 0)) for k, b in enumerate(batches)]
+    integrate = kernel.integrate if backend == "numba" else integrate_numpy
+
+    def one(k: int) -> list[dict[str, np.ndarray]]:
+        sys = build_system(bridge, run_train, speeds[k], dts[k], approach, free_vibration)
+        res = []
+        for b, ex in zip(batches, inputs, strict=True):
+            state0 = initial_state(sys, b, ex, reference=(ex is inputs[0]))
+            res.append(integrate(sys, ex, state0, x_pts))
+        return res
+
+    order = np.argsort(speeds)  # slow speeds (long runs) first balances the threads
+    results: list = [None] * speeds.size
+    workers = workers or os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for done, (k, res) in enumerate(zip(order, pool.map(one, order), strict=True), 1):
+            results[k] = res
+            if progress is not None:
+                progress(done / speeds.size)
+    return _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles)
+
+
+def _batches(profiles: Profiles, batch: int) -> list:
+    if profiles is None or isinstance(profiles, TabulatedProfile):
+        return [profiles]
+    out = []
+    for s in range(0, max(profiles.n_profiles, 1), batch):
+        out.append(HarmonicProfiles(profiles.omega, profiles.amplitude,
+                                    profiles.phase[s:s + batch]))
+    return out
+
+
+def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) -> xr.Dataset:
+    def gather(key):
+        return np.stack([np.concatenate([r[key] for r in res]) for res in results])
+
+    pw, pa = gather("peak_deflection"), gather("peak_acceleration")
+    xw, xa = x_pts[gather("deflection_point")], x_pts[gather("acceleration_point")]
+    tw, ta = gather("deflection_step") * dts[:, None], gather("acceleration_step") * dts[:, None]
+    if model == "moving-force" and n_prof:
+        pw, pa, xw, xa, tw, ta = (np.repeat(a[:, :1], n_prof + 1, axis=1)
+                                  for a in (pw, pa, xw, xa, tw, ta))
+    prof = np.arange(n_prof)
+    sl = slice(1, None)
+    ds = xr.Dataset(
+        {
+            "peak_deflection": (("speed", "profile"), pw[:, sl],
+                                {"units": "m", "long_name": "peak |deflection| over span and time"}),
+            "peak_acceleration": (("speed", "profile"), pa[:, sl],
+                                  {"units": "m/s^2",
+                                   "long_name": "peak |acceleration| over span and time"}),
+            "peak_deflection_position": (("speed", "profile"), xw[:, sl], {"units": "m"}),
+            "peak_deflection_time": (("speed", "profile"), tw[:, sl], {"units": "s"}),
+            "peak_acceleration_position": (("speed", "profile"), xa[:, sl], {"units": "m"}),
+            "peak_acceleration_time": (("speed", "profile"), ta[:, sl], {"units": "s"}),
+            "reference_peak_deflection": ("speed", pw[:, 0],
+                                          {"units": "m", "long_name": "peak |deflection|, perfect rails"}),
+            "reference_peak_acceleration": ("speed", pa[:, 0],
+                                            {"units": "m/s^2",
+                                             "long_name": "peak |acceleration|, perfect rails"}),
+            "reference_peak_deflection_position": ("speed", xw[:, 0], {"units": "m"}),
+            "reference_peak_acceleration_position": ("speed", xa[:, 0], {"units": "m"}),
+            "time_step": ("speed", dts, {"units": "s"}),
+        },
+        coords={
+            "speed": ("speed", speeds, {"units": "m/s", "long_name": "train speed"}),
+            "profile": ("profile", prof, {"long_name": "irregularity profile index"}),
+        },
+        attrs={
+            "model": model,
+            "span": bridge.span, "mass": bridge.mass, "frequency": bridge.frequency,
+            "damping": bridge.damping, "modes": bridge.modes,
+            "time_t0": "t = 0 when the first axle is 'approach' metres before the bridge",
+        },
+    )
+    return ds
+
+
+def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles = None, *,
+                 points: Sequence[float] | None = None, model: str = "interaction",
+                 time_step: float | str = "auto", steps_per_period: int = STEPS_PER_PERIOD,
+                 approach: float = DEFAULT_APPROACH,
+                 free_vibration: float = DEFAULT_FREE_VIBRATION,
+                 backend: str = "numba") -> xr.Dataset:
+    """Deflection and acceleration histories at chosen points for one speed.
+
+    Returns a Dataset with ``deflection(time, x, profile)`` [m] and
+    ``acceleration`` [m/s^2]; profile ``-1`` is the perfect-rail reference,
+    and the modal coordinates ``q(time, mode, profile)`` [m].
+    """
+    run_train = train.as_moving_forces() if model == "moving-force" else train
+    run_profiles = None if model == "moving-force" else profiles
+    lam = _shortest_wavelength(run_profiles)
+    dt = (auto_time_step(bridge, run_train, speed, lam, steps_per_period)
+          if time_step == "auto" else float(time_step))
+    sys = build_system(bridge, run_train, speed, dt, approach, free_vibration)
+    axles = run_train.axle_positions
+    span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
+    ex: WheelInput = wheel_input(run_profiles, -(approach + axles[-1] - axles[0]) - 1.0,
+                                 bridge.span + span_max + speed * dt + 1.0,
+                                 _grid_step(run_profiles, lam))
+    state0 = initial_state(sys, run_profiles, ex)
+    x = np.linspace(0, bridge.span, 5)[1:-1] if points is None else np.asarray(points, float)
+    integrate = kernel.integrate if backend == "numba" else integrate_numpy
+    out = integrate(sys, ex, state0, x, record=True)
+    hist = out["history"]  # (T, 3, N, P)
+    shapes = bridge.mode_shapes(x)  # (X, N)
+    w = np.einsum("xn,tnp->txp", shapes, hist[:, 0])
+    a = np.einsum("xn,tnp->txp", shapes, hist[:, 2])
+    prof = np.arange(-1, ex.n_profiles - 1)
+    return xr.Dataset(
+        {
+            "deflection": (("time", "x", "profile"), w, {"units": "m"}),
+            "acceleration": (("time", "x", "profile"), a, {"units": "m/s^2"}),
+            "q": (("time", "mode", "profile"), hist[:, 0], {"units": "m"}),
+        },
+        coords={"time": ("time", sys.times, {"units": "s"}), "x": ("x", x, {"units": "m"}),
+                "mode": np.arange(1, bridge.modes + 1), "profile": prof},
+        attrs={"speed": speed, "time_step": dt, "approach": approach},
+    )
