@@ -23,11 +23,12 @@ def format_validation_error(exc: object, source: str = "", known_keys: Iterable[
     ``known_keys`` feeds the "did you mean" suggestion for unknown keys.
     """
     errors = exc.errors()  # type: ignore[attr-defined]
-    err = errors[0]
-    parts = [str(p) for p in err["loc"]]
+    # An unknown key usually explains the "missing" errors that come with it.
+    err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
+    parts = [f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]]
     # Pydantic puts the tag of a tagged union in the location; drop it.
     parts = [p for p in parts if p not in ("moving-force", "sprung-mass", "rail-vehicle")]
-    loc = ".".join(parts) or "(top level)"
+    loc = ".".join(parts).replace(".[", "[") or "(top level)"
     msg = err["msg"]
     if err["type"] == "extra_forbidden":
         msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)

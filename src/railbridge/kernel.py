@@ -26,6 +26,20 @@ __all__ = ["integrate"]
 
 
 @numba.njit(cache=True, nogil=True)
+def _argmax_point(shapes, q, p):
+    best = -1.0
+    at = 0
+    for k in range(shapes.shape[0]):
+        acc = 0.0
+        for n in range(shapes.shape[1]):
+            acc += shapes[k, n] * q[n, p]
+        if abs(acc) > best:
+            best = abs(acc)
+            at = k
+    return at
+
+
+@numba.njit(cache=True, nogil=True)
 def _kernel(span, v, dt, n_steps, mb, omega, zeta,
             n_int, dof_off, ax_lo, ax_hi, c00, k00, dinv,
             x0, mw, kww, cww, sload, k0w, c0w,
@@ -69,6 +83,13 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
     for n in range(N):
         kmode[n] = (n + 1) * math.pi / span
     piv = np.empty(N, np.int64)
+    nhalf = (npts + 1) // 2
+    mxw = np.empty(P)
+    mxa = np.empty(P)
+    sw = np.empty(P)
+    aw_ = np.empty(P)
+    sa = np.empty(P)
+    aa_ = np.empty(P)
     first = 0  # first vehicle still able to act on the bridge
     if rec_every > 0:
         for n in range(N):
@@ -264,27 +285,40 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
             for p in range(P):
                 ub[n, p] = utb[n, p] + dt4 * ab[n, p]
                 vb[n, p] = vtb[n, p] + dt2 * ab[n, p]
-        # peaks over the evaluation points
-        for k in range(npts):
+        # Peaks over the evaluation points. The points are symmetric about midspan
+        # and odd (even) modes are symmetric (antisymmetric), so for a mirror pair
+        # w = S + A and S - A: max(|w|) over the pair is |S| + |A|.
+        for p in range(P):
+            mxw[p] = 0.0
+            mxa[p] = 0.0
+        for k in range(nhalf):
             for p in range(P):
-                tmp[p] = 0.0
-                e[p] = 0.0
-            for n in range(N):
+                sw[p] = 0.0
+                aw_[p] = 0.0
+                sa[p] = 0.0
+                aa_[p] = 0.0
+            for n in range(0, N, 2):
                 sh = shapes[k, n]
                 for p in range(P):
-                    tmp[p] += sh * ub[n, p]
-                    e[p] += sh * ab[n, p]
+                    sw[p] += sh * ub[n, p]
+                    sa[p] += sh * ab[n, p]
+            for n in range(1, N, 2):
+                sh = shapes[k, n]
+                for p in range(P):
+                    aw_[p] += sh * ub[n, p]
+                    aa_[p] += sh * ab[n, p]
             for p in range(P):
-                aw = abs(tmp[p])
-                if aw > pk_w[p]:
-                    pk_w[p] = aw
-                    pt_w[p] = k
-                    st_w[p] = step
-                aa = abs(e[p])
-                if aa > pk_a[p]:
-                    pk_a[p] = aa
-                    pt_a[p] = k
-                    st_a[p] = step
+                mxw[p] = max(mxw[p], abs(sw[p]) + abs(aw_[p]))
+                mxa[p] = max(mxa[p], abs(sa[p]) + abs(aa_[p]))
+        for p in range(P):
+            if mxw[p] > pk_w[p]:
+                pk_w[p] = mxw[p]
+                st_w[p] = step
+                pt_w[p] = _argmax_point(shapes, ub, p)
+            if mxa[p] > pk_a[p]:
+                pk_a[p] = mxa[p]
+                st_a[p] = step
+                pt_a[p] = _argmax_point(shapes, ab, p)
         if rec_every > 0 and step % rec_every == 0:
             r = step // rec_every
             for n in range(N):
@@ -330,7 +364,10 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
         if n:
             s = sys.m00[j, :n, :n] + dt / 2 * sys.c00[j, :n, :n] + dt * dt / 4 * sys.k00[j, :n, :n]
             dinv[j, :n, :n] = np.linalg.inv(s)
-    shapes = np.ascontiguousarray(sys.mode_shapes(np.asarray(points, float)))
+    points = np.asarray(points, float)
+    if not np.allclose(points + points[::-1], sys.span, rtol=0, atol=1e-9 * sys.span):
+        raise ValueError("kernel evaluation points must be symmetric about midspan")
+    shapes = np.ascontiguousarray(sys.mode_shapes(points))
     out = {
         "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
         "deflection_point": np.zeros(P, np.int64), "acceleration_point": np.zeros(P, np.int64),

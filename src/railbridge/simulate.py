@@ -239,7 +239,9 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
     state0 = initial_state(sys, run_profiles, ex)
     x = np.linspace(0, bridge.span, 5)[1:-1] if points is None else np.asarray(points, float)
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
-    out = integrate(sys, ex, state0, x, record=True)
+    # The kernel's own peak search needs points symmetric about midspan; the
+    # histories at the requested points come from the modal coordinates.
+    out = integrate(sys, ex, state0, np.linspace(0.0, bridge.span, 3), record=True)
     hist = out["history"]  # (T, 3, N, P)
     shapes = bridge.mode_shapes(x)  # (X, N)
     w = np.einsum("xn,tnp->txp", shapes, hist[:, 0])

@@ -51,7 +51,7 @@ __all__ = [
 ]
 
 #: Default number of time steps per period of the fastest relevant vibration.
-STEPS_PER_PERIOD = 40
+STEPS_PER_PERIOD = 50
 
 
 @dataclass(frozen=True)
@@ -125,8 +125,10 @@ def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_waveleng
     largest of: the highest bridge mode ``N^2 f1``, the highest vehicle natural
     frequency (wheels fixed), and the highest excitation frequency of the
     irregularity ``v / lambda_min``. Newmark's average acceleration rule has a
-    period error of about ``(omega dt)^2 / 12`` (0.2 % at n = 40) and the peak of
-    a sampled sine is missed by at most ``1 - cos(pi / n)`` (0.3 % at n = 40).
+    period error of about ``(omega dt)^2 / 12`` (0.13 % at n = 50) and the peak of
+    a sampled sine is missed by at most ``1 - cos(pi / n)`` (0.2 % at n = 50).
+    On the case-study bridge n = 40 left changes of up to 0.52 % in peak
+    accelerations when dt was halved; n = 50 keeps them below 0.35 %.
     """
     f_bridge = bridge.frequencies[-1]
     f_vehicle = vehicle_frequency_max(train)

@@ -1,0 +1,97 @@
+"""Time-step convergence, the start on the approach, and the case-study resonance."""
+
+import numpy as np
+import pytest
+
+from railbridge.irregularity import german_spectrum, harmonic_profiles
+from railbridge.simulate import simulate
+from railbridge.system import auto_time_step, build_system, initial_state, wheel_input
+from railbridge.trains import Train
+
+
+@pytest.mark.parametrize("speed", [30.0, 50.0, 68.0])
+def test_halving_auto_time_step_changes_peaks_below_half_percent(case_bridge, railjet, speed):
+    prof = harmonic_profiles(german_spectrum(1.0), 8, seed=21)
+    a = simulate(case_bridge, railjet, [speed], prof)
+    dt = float(a.time_step[0])
+    b = simulate(case_bridge, railjet, [speed], prof, time_step=dt / 2)
+    for k in ("peak_deflection", "peak_acceleration"):
+        change = np.abs(a[k].values / b[k].values - 1)
+        assert change.max() < 5e-3, (k, change.max())
+    # A 1 ms step is not enough for accelerations (the issue's observation).
+    c = simulate(case_bridge, railjet, [speed], prof, time_step=1e-3)
+    d = simulate(case_bridge, railjet, [speed], prof, time_step=5e-4)
+    assert np.abs(c.peak_acceleration.values / d.peak_acceleration.values - 1).max() > 1e-2
+
+
+def test_auto_time_step_rule(case_bridge, railjet):
+    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (50 * 78.75 Hz).
+    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (50 * 78.75))
+    # At very high speed over short wavelengths the rail excitation takes over.
+    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (50 * 200.0))
+
+
+def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):
+    """Integrated on the approach, the vehicle state stays on the analytic stationary response."""
+    prof = harmonic_profiles(german_spectrum(1.0), 3, seed=4)
+    train = Train("two", railjet.vehicles[:2])
+    speed, approach = 60.0, 200.0
+    from railbridge import kernel
+    dt = 5e-4
+    sys = build_system(case_bridge, train, speed, dt, approach, 0.0)
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.02)
+    s0 = initial_state(sys, prof, ex)
+    # Run 2 s (the train is still on the approach) and compare with the stationary
+    # state of a train whose approach is 120 m shorter.
+    short = build_system(case_bridge, train, speed, dt, approach - 2.0 * speed, 0.0)
+    s_exp = initial_state(short, prof, ex)
+    sys_run = build_system(case_bridge, train, speed, dt, approach, 0.0)
+    object.__setattr__(sys_run, "n_steps", int(round(2.0 / dt)))
+    out = kernel.integrate(sys_run, ex, s0, np.array([15.0]), record=True)
+    assert out["peak_deflection"].max() == 0.0  # the bridge was never touched
+    # Compare the vehicle displacements: kernel state is not returned, so re-integrate with numpy.
+    from railbridge.system import integrate_numpy  # noqa: F401  (same equations)
+    u = _vehicle_state_after(sys_run, ex, s0)
+    N = sys.n_modes
+    scale = np.abs(s_exp[0][N:]).max()
+    np.testing.assert_allclose(u[N:], s_exp[0][N:], atol=2e-3 * scale)
+
+
+def _vehicle_state_after(sys, ex, s0):
+    """Newmark on the rigid approach (vehicles only), dense, to read back the state."""
+    from railbridge.system import assemble, force
+    u, v, a = (x.copy() for x in s0)
+    dt = sys.dt
+    for step in range(1, sys.n_steps + 1):
+        t = step * dt
+        ut = u + dt * v + dt * dt / 4 * a
+        vt = v + dt / 2 * a
+        m, c, k = assemble(sys, t)
+        a = np.linalg.solve(m + dt / 2 * c + dt * dt / 4 * k, force(sys, t, ex) - c @ vt - k @ ut)
+        u, v = ut + dt * dt / 4 * a, vt + dt / 2 * a
+    return u
+
+
+def test_results_independent_of_approach_length(case_bridge, railjet):
+    prof = harmonic_profiles(german_spectrum(1.0), 4, seed=8)
+    a = simulate(case_bridge, railjet, [55.0], prof, approach=0.0)
+    b = simulate(case_bridge, railjet, [55.0], prof, approach=80.0)
+    np.testing.assert_allclose(a.peak_acceleration, b.peak_acceleration, rtol=5e-3)
+    np.testing.assert_allclose(a.peak_deflection, b.peak_deflection, rtol=1e-3)
+
+
+def test_case_study_spectra_peak_near_resonance(case_bridge, railjet):
+    # Paper: resonance of the spectra at f1 * 26.5 m = 83.5 m/s.
+    prof = harmonic_profiles(german_spectrum(1.0), 6, seed=2)
+    speeds = np.arange(60.0, 90.01, 1.0)
+    ds = simulate(case_bridge, railjet, speeds, prof)
+    for var in ("reference_peak_deflection", "reference_peak_acceleration"):
+        assert abs(speeds[int(np.argmax(ds[var].values))] - 83.5) <= 2.5
+    mean_acc = ds.peak_acceleration.mean("profile").values
+    assert abs(speeds[int(np.argmax(mean_acc))] - 83.5) <= 2.5
+    # Deflection barely changes with irregularities, acceleration clearly grows.
+    k = int(np.argmin(np.abs(speeds - 68.0)))
+    chi_w = float(ds.peak_deflection.mean("profile")[k] / ds.reference_peak_deflection[k])
+    chi_a = float(ds.peak_acceleration.mean("profile")[k] / ds.reference_peak_acceleration[k])
+    assert abs(chi_w - 1) < 0.05
+    assert chi_a > 1.2

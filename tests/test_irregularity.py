@@ -1,0 +1,79 @@
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from railbridge.irregularity import (
+    fra_spectrum,
+    german_psd,
+    german_spectrum,
+    harmonic_profiles,
+    profile_std,
+    read_profile_csv,
+)
+from railbridge.errors import InputError
+
+
+@pytest.mark.parametrize(("quality", "published_mm"), [(0.0, 1.14), (0.5, 1.55), (1.0, 1.87)])
+def test_profile_std_matches_paper(quality, published_mm):
+    # Paper §2.5: 1.14 / 1.55 / 1.87 mm; the issue allows 2 % averaged over many profiles.
+    prof = harmonic_profiles(german_spectrum(quality), 200, seed=7)
+    std = profile_std(prof, length=2000.0, step=0.1)
+    assert std.mean() * 1e3 == pytest.approx(published_mm, rel=0.02)
+
+
+def test_generated_psd_matches_spectrum():
+    # Welch estimate averaged over 100 profiles against S(Omega) / (2 pi) per rad/m.
+    spec = german_spectrum(1.0)
+    prof = harmonic_profiles(spec, 100, seed=11)
+    dx = 0.1
+    x = np.arange(0.0, 8192 * dx * 4, dx)
+    r = prof.evaluate(x)
+    f, pxx = signal.welch(r, fs=1 / dx, nperseg=8192, axis=0)  # one-sided, per cycle/m
+    omega = 2 * math.pi * f
+    est = pxx.mean(axis=1) / (2 * math.pi)  # per rad/m
+    target = spec.variance_factor * german_psd(omega, 1.0)
+    band = (omega > 0.2) & (omega < 2.5)
+    ratio = est[band] / target[band]
+    # Welch with 100 x 13 segments: ~3 % scatter per bin; the band average within 5 %.
+    assert np.median(ratio) == pytest.approx(1.0, rel=0.05)
+    assert np.all((ratio > 0.7) & (ratio < 1.4))
+
+
+def test_profiles_reproducible_and_independent_of_count():
+    spec = german_spectrum(0.5)
+    a = harmonic_profiles(spec, 5, seed=42)
+    b = harmonic_profiles(spec, 3, seed=42, first_profile=2)
+    np.testing.assert_array_equal(a.phase[2:], b.phase)
+    c = harmonic_profiles(spec, 5, seed=43)
+    assert not np.allclose(a.phase, c.phase)
+
+
+def test_derivatives_consistent():
+    prof = harmonic_profiles(german_spectrum(1.0), 2, seed=1)
+    x = np.linspace(0, 50, 50001)
+    r, rp, rpp = (prof.evaluate(x, d) for d in range(3))
+    np.testing.assert_allclose(np.gradient(r, x, axis=0)[1:-1], rp[1:-1], atol=1e-6)
+    np.testing.assert_allclose(np.gradient(rp, x, axis=0)[1:-1], rpp[1:-1], atol=2e-4)
+
+
+def test_fra_classes_ordered():
+    stds = [math.sqrt(fra_spectrum(c).variance()) for c in range(1, 7)]
+    assert all(a > b for a, b in zip(stds, stds[1:], strict=False))
+    with pytest.raises(InputError):
+        fra_spectrum(7)
+
+
+def test_csv_profile(tmp_path):
+    p = tmp_path / "p.csv"
+    p.write_text("x,r\n-10,0\n0,0.001\n10,0.002\n40,0\n")
+    prof = read_profile_csv(p, "linear")
+    np.testing.assert_allclose(prof.evaluate(np.array([5.0]))[:, 0], [0.0015])
+    np.testing.assert_allclose(prof.evaluate(np.array([5.0]), 1)[:, 0], [1e-4])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,r\n0,0\n0,1\n")
+    with pytest.raises(InputError, match="increasing"):
+        read_profile_csv(bad)
+    with pytest.raises(InputError, match="not found"):
+        read_profile_csv(tmp_path / "missing.csv")

@@ -1,0 +1,62 @@
+"""The numba kernel against the plain dense NumPy path (1e-9 relative)."""
+
+import numpy as np
+import pytest
+
+from railbridge import kernel
+from railbridge.irregularity import TabulatedProfile, german_spectrum, harmonic_profiles
+from railbridge.system import build_system, initial_state, integrate_numpy, wheel_input
+from railbridge.trains import Train, get_train
+from railbridge.vehicles import MovingForce, RailVehicle, SprungMass
+
+
+def _compare(bridge, train, speed, profiles, dt, approach=5.0, free=0.1):
+    sys = build_system(bridge, train, speed, dt, approach, free)
+    ex = wheel_input(profiles, sys.x0.min() - 1, bridge.span + 30, 0.05)
+    s0 = initial_state(sys, profiles, ex)
+    pts = np.linspace(0, bridge.span, 21)
+    a = integrate_numpy(sys, ex, s0, pts, record=True)
+    b = kernel.integrate(sys, ex, s0, pts, record=True)
+    for key in ("peak_deflection", "peak_acceleration"):
+        np.testing.assert_allclose(b[key], a[key], rtol=1e-9)
+    for key in ("deflection_point", "deflection_step", "acceleration_point", "acceleration_step"):
+        np.testing.assert_array_equal(b[key], a[key])
+    scale = np.abs(a["history"]).max(axis=(0, 2, 3), keepdims=True)
+    np.testing.assert_allclose(b["history"] / scale, a["history"] / scale, rtol=0, atol=1e-9)
+
+
+def test_kernel_matches_numpy_railjet(case_bridge):
+    # Two coaches of the 10-DOF train over a short span keep the dense path quick.
+    train = get_train("railjet")
+    short = Train("two", train.vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 3, seed=5)
+    _compare(case_bridge, short, 70.0, prof, 1e-3)
+
+
+def test_kernel_matches_numpy_mixed_train(case_bridge):
+    coach = get_train("railjet").vehicles[1]
+    train = Train("mixed", (MovingForce(10.0, (2.0, 8.0), (1e5, 1.2e5)),
+                            SprungMass(6.0, 3.0, 8000.0, 2e6, 3e4, 500.0), coach))
+    x = np.linspace(-80, 60, 300)
+    prof = TabulatedProfile(x, 1e-3 * np.sin(x / 3.0), "cubic")
+    _compare(case_bridge, train, 45.0, prof, 1e-3)
+
+
+def test_kernel_drops_vehicles_that_left(case_bridge):
+    # A long free vibration: vehicles leave and are dropped; results still agree.
+    v = RailVehicle(26.5, 2.5, 19.0, 2.5, 34518.0, 2.12e6, 2615.0, 1476.0, 1813.0,
+                    2.4e6, 8e3, 0.86e6, 40e3)
+    train = Train("3", (v, v, v))
+    prof = harmonic_profiles(german_spectrum(0.0), 2, seed=9)
+    _compare(case_bridge, train, 80.0, prof, 2e-3, approach=0.0, free=0.5)
+
+
+@pytest.mark.parametrize("speed", [15.0, 90.0])
+def test_simulate_backends_agree(case_bridge, speed):
+    from railbridge.simulate import simulate
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 2, seed=1)
+    a = simulate(case_bridge, train, [speed], prof, backend="numpy", time_step=2e-3, approach=2.0)
+    b = simulate(case_bridge, train, [speed], prof, backend="numba", time_step=2e-3, approach=2.0)
+    for k in ("peak_deflection", "peak_acceleration", "reference_peak_acceleration"):
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-9)

@@ -1,0 +1,125 @@
+import re
+import textwrap
+
+import numpy as np
+import pytest
+import scipy.linalg
+from typer.testing import CliRunner
+
+from railbridge.cli import app
+from railbridge.errors import InputError
+from railbridge.trains import get_train, hslm_a, load_train
+from railbridge.vehicles import GRAVITY, natural_frequencies
+
+
+def hand_coach_frequencies(m_c, j_c, m_b, j_b, k1, k2, a, b):
+    """6-DOF car body + bogies with wheels fixed, matrices written out by hand."""
+    m = np.diag([m_c, j_c, m_b, j_b, m_b, j_b])
+    k = np.zeros((6, 6))
+    k[0, 0] = 2 * k2
+    k[1, 1] = 2 * k2 * a**2
+    k[0, 2] = k[2, 0] = -k2
+    k[0, 4] = k[4, 0] = -k2
+    k[1, 2] = k[2, 1] = -k2 * a
+    k[1, 4] = k[4, 1] = k2 * a
+    k[2, 2] = k[4, 4] = k2 + 2 * k1
+    k[3, 3] = k[5, 5] = 2 * k1 * b**2
+    return np.sort(np.sqrt(scipy.linalg.eigvalsh(k, m))) / (2 * np.pi)
+
+
+def test_railjet_frequencies_printed_match_hand_eigenvalues():
+    result = CliRunner().invoke(app, ["trains", "show", "railjet"], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    coach = hand_coach_frequencies(34518.0, 2.12e6, 2615.0, 1476.0, 2.4e6, 0.86e6, 9.5, 1.25)
+    power = hand_coach_frequencies(67364.0, 1.95e6, 5631.0, 9487.0, 4.8e6, 1.77e6, 4.95, 1.5)
+    printed = [float(f) for f in re.findall(r"│\s*(\d+\.\d{3})\s*│", result.output)]
+    for f in np.concatenate([coach, power]):
+        assert min(abs(p - f) for p in printed) < 6e-4  # printed to 3 decimals
+    for name in ("body bounce", "body pitch", "bogie bounce"):
+        assert name in result.output
+
+
+def test_static_loads_carry_the_vehicle_weight():
+    t = get_train("railjet")
+    assert t.axle_loads.sum() / GRAVITY == pytest.approx(86000 + 6 * 47000 + 50900, rel=2e-3)
+    np.testing.assert_allclose(t.axle_positions[:8], [3.19, 6.19, 13.09, 16.09, 21.78, 24.28,
+                                                      40.78, 43.28])
+    assert t.axle_positions[-1] == pytest.approx(202.28)
+    assert t.length == pytest.approx(205.13)
+    f = dict((n, f) for n, f, _ in natural_frequencies(t.vehicles[1]))
+    assert 0.5 < f["body bounce"] < 1.5
+
+
+def test_hslm_a1_geometry():
+    t = hslm_a(1)
+    ax = t.axle_positions
+    assert ax.size == 50
+    assert ax[-1] - ax[0] == pytest.approx(397.525)
+    np.testing.assert_allclose(ax[:6] - ax[0], [0, 3, 14, 17, 20.525, 23.525])
+    assert np.all(t.axle_loads == 170e3)
+    # The rear half mirrors the front half.
+    np.testing.assert_allclose((ax - ax[0])[::-1], ax[-1] - ax)
+    for n in range(1, 11):
+        assert get_train(f"HSLM-A{n}").axle_loads.size > 30
+
+
+def test_issue_train_file_parses(tmp_path):
+    text = textwrap.dedent('''
+        name = "my-train"
+        [[vehicles]]
+        kind = "moving-force"
+        length = 20.0
+        axles = [2.0, 18.0]
+        loads = [150e3, 150e3]
+        [[vehicles]]
+        kind = "sprung-mass"
+        length = 5.0
+        axles = [2.5]
+        mass = 5750.0
+        stiffness = 1595e3
+        damping = 0.0
+        [[vehicles]]
+        kind = "rail-vehicle"
+        length = 26.5
+        front_overhang = 2.5
+        pivot_distance = 19.0
+        wheelbase = 2.5
+        body_mass = 34518.0
+        body_pitch_inertia = 2.12e6
+        bogie_mass = 2615.0
+        bogie_pitch_inertia = 1476.0
+        wheelset_mass = 1813.0
+        primary_stiffness = 2.4e6
+        primary_damping = 8e3
+        secondary_stiffness = 0.86e6
+        secondary_damping = 40e3
+        count = 6
+        ''')
+    p = tmp_path / "t.toml"
+    p.write_text(text)
+    t = load_train(p)
+    assert len(t.vehicles) == 8
+    np.testing.assert_allclose(t.axle_positions[:3], [2.0, 18.0, 22.5])
+    assert t.axle_positions[3] == pytest.approx(25.0 + 2.5)
+    assert t.axle_loads[2] == pytest.approx(5750.0 * GRAVITY)
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ('name = "x"\n[[vehicles]]\nkind = "moving-force"\nlength = -1\naxles=[0]\nloads=[1]\n', "length"),
+    ('name = "x"\n[[vehicles]]\nkind = "rocket"\nlength = 1\n', "kind"),
+    ('name = "x"\n[[vehicles]]\nkind = "sprung-mass"\nlength = 5\naxles=[1]\nmass=1\nstifness=1\n',
+     "did you mean 'stiffness'"),
+    ('name = "x"\nvehicles = [', "malformed TOML"),
+])
+def test_bad_train_file_one_line_error(tmp_path, text, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(InputError) as err:
+        load_train(p)
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_unknown_builtin_train():
+    with pytest.raises(InputError, match="unknown train"):
+        get_train("railjett")

@@ -1,0 +1,108 @@
+"""Verification against closed forms and published benchmarks (FACTS.md §7)."""
+
+import numpy as np
+import pytest
+
+from railbridge.bridge import Bridge
+from railbridge.irregularity import TabulatedProfile
+from railbridge.simulate import simulate, time_history
+from railbridge.trains import Train
+from railbridge.vehicles import MovingForce, SprungMass
+
+
+def fryba_midspan(bridge: Bridge, force: float, speed: float, t: np.ndarray, modes: int = 5):
+    """Frýba's closed form for a constant force on an undamped simply supported beam."""
+    L, EI = bridge.span, bridge.bending_stiffness
+    alpha = speed / bridge.critical_speed
+    om = np.pi * speed / L
+    w = np.zeros_like(t)
+    for n in range(1, modes + 1):
+        wn = n**2 * bridge.angular_frequencies[0]
+        w += ((np.sin(n * om * t) - alpha / n * np.sin(wn * t)) / (n**2 * (n**2 - alpha**2))
+              * np.sin(n * np.pi / 2))
+    return 2 * force * L**3 / (np.pi**4 * EI) * w
+
+
+@pytest.mark.parametrize("speed", [20.0, 45.0, 80.0, 140.0])
+def test_moving_force_matches_fryba(cantero_bridge, speed):
+    # Within 0.5 % of the peak (the issue's tolerance); Newmark with dt = 0.5 ms
+    # gives about 0.05 % here.
+    train = Train("P", (MovingForce(1.0, (0.0,), (100e3,)),))
+    th = time_history(cantero_bridge, train, speed, None, points=[12.5], time_step=5e-4,
+                      approach=0.0, free_vibration=0.0)
+    t = th.time.values
+    w = th.deflection.values[:, 0, 0]
+    exact = fryba_midspan(cantero_bridge, 100e3, speed, t)
+    assert w.max() == pytest.approx(exact.max(), rel=5e-3)
+    assert np.abs(w - exact).max() < 5e-3 * np.abs(exact).max()
+
+
+def _sprung(damping=0.0):
+    return Train("sprung mass", (SprungMass(1.0, 0.0, 5750.0, 1595e3, damping),))
+
+
+def _ramp():
+    # Rail surface rising (upward = negative r) by 10 mm between L/3 and L/2.
+    L = 25.0
+    return TabulatedProfile(np.array([-10.0, L / 3, L / 2, L + 30]),
+                            np.array([0.0, 0.0, -0.01, -0.01]), "linear")
+
+
+@pytest.mark.parametrize(("damping", "ramp", "published_mm"),
+                         [(0.0, False, 0.4185), (0.0, True, 0.4672), (4e5, True, 0.4626)])
+def test_sprung_mass_benchmark(cantero_bridge, damping, ramp, published_mm):
+    # VBI-2D sprung-mass benchmark: dt = 1 ms, vehicle at the entry in static
+    # equilibrium, run to t = L / v; tolerance 0.5 % as the issue asks.
+    th = time_history(cantero_bridge, _sprung(damping), 25.0, _ramp() if ramp else None,
+                      points=[12.5], time_step=1e-3, approach=0.0, free_vibration=0.0)
+    col = 1 if ramp else 0
+    w = th.deflection.values[:, 0, col]
+    assert w.max() * 1e3 == pytest.approx(published_mm, rel=5e-3)
+    if not ramp:
+        assert th.time.values[np.argmax(w)] == pytest.approx(0.436, abs=2e-3)
+        assert w[-1] * 1e3 == pytest.approx(-0.0297, abs=5e-4)  # upward at t = L / v
+
+
+def static_influence_max(bridge: Bridge, axles: np.ndarray, loads: np.ndarray) -> float:
+    """Largest static deflection of a simply supported beam under a load train (exact beam)."""
+    L, EI = bridge.span, bridge.bending_stiffness
+    x = np.linspace(0, L, 301)[None, :]
+    best = 0.0
+    for front in np.arange(0.0, L + axles[-1] - axles[0], 0.05):
+        a = front - (axles - axles[0])
+        on = (a > 0) & (a < L)
+        if not on.any():
+            continue
+        a, p = a[on][:, None], loads[on][:, None]
+        b = L - a
+        w = np.where(x <= a, p * b * x * (L**2 - b**2 - x**2), p * a * (L - x) * (2 * L * x - a**2 - x**2))
+        best = max(best, float((w / (6 * EI * L)).sum(0).max()))
+    return best
+
+
+def test_crawling_train_gives_static_influence_line(case_bridge, railjet):
+    # At 1 m/s the response is quasi-static: peak = static influence-line maximum (0.5 %).
+    ds = simulate(case_bridge, railjet, [1.0], None, time_step=2e-3, approach=0.0, free_vibration=0.0)
+    static = static_influence_max(case_bridge, railjet.axle_positions, railjet.axle_loads)
+    assert float(ds.reference_peak_deflection[0]) == pytest.approx(static, rel=5e-3)
+
+
+def test_rigid_light_vehicle_tends_to_moving_force(case_bridge):
+    # A light (0.5 % of the bridge mass), stiff sprung mass behaves like its static load.
+    veh = SprungMass(1.0, 0.0, 5000.0, 5e9, 0.0)
+    train = Train("light", (veh,))
+    ds_i = simulate(case_bridge, train, [30.0, 60.0], None, approach=0.0)
+    ds_f = simulate(case_bridge, train, [30.0, 60.0], None, approach=0.0, model="moving-force")
+    np.testing.assert_allclose(ds_i.reference_peak_deflection, ds_f.reference_peak_deflection,
+                               rtol=1e-2)
+    np.testing.assert_allclose(ds_i.reference_peak_acceleration, ds_f.reference_peak_acceleration,
+                               rtol=3e-2)
+    # ...and the difference shrinks as the vehicle mass goes to zero.
+    light = Train("lighter", (SprungMass(1.0, 0.0, 500.0, 5e8, 0.0),))
+    heavy = Train("heavier", (SprungMass(1.0, 0.0, 20000.0, 2e10, 0.0),))
+    d = []
+    for tr in (heavy, train, light):
+        a = simulate(case_bridge, tr, [60.0], None, approach=0.0).reference_peak_acceleration
+        b = simulate(case_bridge, tr, [60.0], None, approach=0.0, model="moving-force")
+        d.append(abs(float(a[0]) / float(b.reference_peak_acceleration[0]) - 1))
+    assert d[0] > d[1] > d[2]
