@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from railbridge.errors import InputError
 from railbridge.irregularity import (
     fra_spectrum,
     german_psd,
@@ -12,7 +13,6 @@ from railbridge.irregularity import (
     profile_std,
     read_profile_csv,
 )
-from railbridge.errors import InputError
 
 
 @pytest.mark.parametrize(("quality", "published_mm"), [(0.0, 1.14), (0.5, 1.55), (1.0, 1.87)])

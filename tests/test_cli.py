@@ -1,0 +1,110 @@
+import json
+import textwrap
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from railbridge.cli import app
+
+runner = CliRunner()
+
+SMALL = textwrap.dedent("""
+    [bridge]
+    span = 20.0
+    mass = 4e5
+    frequency = 5.0
+    damping = 0.02
+    modes = 3
+    [train]
+    name = "railjet"
+    [irregularity]
+    quality = 0.5
+    harmonics = 200
+    [analysis]
+    speeds = [60, 80, 10]
+    profiles = 4
+    seed = 3
+    """)
+
+
+def test_run_writes_results(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    ds = xr.open_zarr(out / "results.zarr")
+    assert ds.peak_deflection.dims == ("speed", "profile")
+    assert ds.peak_deflection.attrs["units"] == "m"
+    assert ds.peak_acceleration.attrs["units"] == "m/s^2"
+    assert ds.speed.attrs["units"] == "m/s"
+    np.testing.assert_allclose(ds.speed, [60, 70, 80])
+    assert ds.sizes["profile"] == 4
+    assert set(ds.data_vars) >= {"reference_peak_deflection", "reference_peak_acceleration"}
+    assert json.loads(ds.attrs["config"])["bridge"]["span"] == 20.0
+    assert (out / "config.toml").is_file() and (out / "spectra.png").is_file()
+    # The resolved config reproduces the run.
+    out2 = tmp_path / "out2"
+    assert runner.invoke(app, ["run", str(out / "config.toml"), "-o", str(out2)]).exit_code == 0
+    ds2 = xr.open_zarr(out2 / "results.zarr")
+    np.testing.assert_array_equal(ds.peak_acceleration.values, ds2.peak_acceleration.values)
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("[bridge]\nspan = -30.0\n", "bridge.span"),
+    ('[train]\nname = "orient-express"\n', "unknown train"),
+    ('[analysis]\nspeeds = [10, "fast", 1]\n', "analysis.speeds"),
+    ('[irregularity]\nprofile_file = "nowhere.csv"\n', "profile_file"),
+    ("[bridge\nspan = 3\n", "malformed TOML"),
+    ("[bridge]\nspam = 3\n", "did you mean 'span'"),
+    ("[irregularity]\nwavelengths = [100.0, 2.0]\n", "wavelengths"),
+    ("[analysis]\nprofiles = -5\n", "analysis.profiles"),
+])
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, text, needle):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.output
+    assert needle in lines[0]
+    assert not out.exists()
+
+
+def test_profiles_command(tmp_path):
+    f = tmp_path / "p.csv"
+    res = runner.invoke(app, ["profiles", "--quality", "1", "--count", "4", "--length", "200",
+                              "--seed", "5", "-o", str(f)])
+    assert res.exit_code == 0, res.output
+    data = np.genfromtxt(f, delimiter=",", names=True)
+    assert data.dtype.names[0] == "x" and len(data.dtype.names) == 5
+    assert data["x"][-1] == pytest.approx(200.0)
+    std = np.std([data[n] for n in data.dtype.names[1:]], axis=1).mean()
+    assert 1.2e-3 < std < 2.5e-3
+
+
+def test_trains_list():
+    res = runner.invoke(app, ["trains"], terminal_width=200)
+    assert res.exit_code == 0
+    assert "railjet" in res.output and "hslm-a10" in res.output
+
+
+def test_csv_profile_run(tmp_path):
+    x = np.arange(-250.0, 60.0, 0.25)
+    np.savetxt(tmp_path / "prof.csv", np.column_stack([x, 1e-3 * np.sin(x / 4)]), delimiter=",",
+               header="x,r", comments="")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[irregularity]\nprofile_file = "prof.csv"\n[analysis]\nspeeds = [50, 50, 1]\n')
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    ds = xr.open_zarr(out / "results.zarr")
+    assert ds.sizes["profile"] == 1
+    # A profile that does not cover the approach + train is rejected.
+    np.savetxt(tmp_path / "short.csv", np.column_stack([x[-100:], x[-100:] * 0]), delimiter=",")
+    cfg.write_text('[irregularity]\nprofile_file = "short.csv"\n')
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(tmp_path / "o2")])
+    assert res.exit_code == 2 and "covers" in res.output
