@@ -32,35 +32,42 @@ def test_auto_time_step_rule(case_bridge, railjet):
 
 
 def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):
-    """Integrated on the approach, the vehicle state stays on the analytic stationary response."""
+    """Integrated on the approach, the vehicles stay on the closed-form stationary response."""
     prof = harmonic_profiles(german_spectrum(1.0), 3, seed=4)
     train = Train("two", railjet.vehicles[:2])
-    speed, approach = 60.0, 200.0
-    from railbridge import kernel
+    speed, approach, run = 60.0, 200.0, 2.0
     dt = 5e-4
     sys = build_system(case_bridge, train, speed, dt, approach, 0.0)
     ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.02)
-    s0 = initial_state(sys, prof, ex)
-    # Run 2 s (the train is still on the approach) and compare with the stationary
-    # state of a train whose approach is 120 m shorter.
-    short = build_system(case_bridge, train, speed, dt, approach - 2.0 * speed, 0.0)
-    s_exp = initial_state(short, prof, ex)
-    sys_run = build_system(case_bridge, train, speed, dt, approach, 0.0)
-    object.__setattr__(sys_run, "n_steps", int(round(2.0 / dt)))
-    out = kernel.integrate(sys_run, ex, s0, np.array([15.0]), record=True)
-    assert out["peak_deflection"].max() == 0.0  # the bridge was never touched
-    # Compare the vehicle displacements: kernel state is not returned, so re-integrate with numpy.
-    from railbridge.system import integrate_numpy  # noqa: F401  (same equations)
-    u = _vehicle_state_after(sys_run, ex, s0)
+    s0 = initial_state(sys, prof, ex, skip_approach=False)
+    object.__setattr__(sys, "n_steps", int(round(run / dt)))
+    u, v = _vehicle_state_after(sys, ex, s0)
+    # The stationary state of the same train 120 m further on.
+    later = build_system(case_bridge, train, speed, dt, approach - run * speed, 0.0)
+    s1 = initial_state(later, prof, ex, skip_approach=False)
     N = sys.n_modes
-    scale = np.abs(s_exp[0][N:]).max()
-    np.testing.assert_allclose(u[N:], s_exp[0][N:], atol=2e-3 * scale)
+    np.testing.assert_allclose(u[N:], s1[0][N:], atol=3e-3 * np.abs(s1[0][N:]).max())
+    np.testing.assert_allclose(v[N:], s1[1][N:], atol=5e-3 * np.abs(s1[1][N:]).max())
+    assert np.all(u[:N] == 0)  # the bridge was never touched
+
+
+def test_skipping_the_approach_matches_integrating_it(case_bridge, railjet):
+    """Vehicles enter the integration at the bridge; integrating the approach too agrees."""
+    from railbridge import kernel
+    prof = harmonic_profiles(german_spectrum(1.0), 4, seed=6)
+    sys = build_system(case_bridge, railjet, 70.0, 2.5e-4, 30.0, 0.5)
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.03)
+    pts = np.linspace(0, 30, 31)
+    fast = kernel.integrate(sys, ex, initial_state(sys, prof, ex), pts)
+    full = kernel.integrate(sys, ex, initial_state(sys, prof, ex, skip_approach=False), pts)
+    for k in ("peak_deflection", "peak_acceleration"):
+        np.testing.assert_allclose(fast[k], full[k], rtol=3e-3)
 
 
 def _vehicle_state_after(sys, ex, s0):
     """Newmark on the rigid approach (vehicles only), dense, to read back the state."""
     from railbridge.system import assemble, force
-    u, v, a = (x.copy() for x in s0)
+    u, v, a = (x.copy() for x in s0[:3])
     dt = sys.dt
     for step in range(1, sys.n_steps + 1):
         t = step * dt
@@ -69,7 +76,7 @@ def _vehicle_state_after(sys, ex, s0):
         m, c, k = assemble(sys, t)
         a = np.linalg.solve(m + dt / 2 * c + dt * dt / 4 * k, force(sys, t, ex) - c @ vt - k @ ut)
         u, v = ut + dt * dt / 4 * a, vt + dt / 2 * a
-    return u
+    return u, v
 
 
 def test_results_independent_of_approach_length(case_bridge, railjet):

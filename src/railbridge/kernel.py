@@ -10,7 +10,10 @@ Same equations as :func:`railbridge.system.integrate_numpy`, organised for speed
   the N bridge modes (Schur complement ``S_bb - sum_j S_bj D_j^-1 S_jb``),
   factorised once and applied to all profiles.
 * A vehicle whose last axle has left the bridge can no longer act on it and is
-  dropped from the integration.
+  dropped from the integration; a vehicle still on the approach is not
+  integrated either: its stationary state there is known in closed form
+  (:func:`railbridge.system.initial_state`) and it enters the integration at
+  the step before its first axle reaches the bridge.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ def _argmax_point(shapes, q, p):
 
 @numba.njit(cache=True, nogil=True)
 def _kernel(span, v, dt, n_steps, mb, omega, zeta,
-            n_int, dof_off, ax_lo, ax_hi, c00, k00, dinv,
+            n_int, dof_off, ax_lo, ax_hi, start, c00, k00, dinv,
             x0, mw, kww, cww, sload, k0w, c0w,
             gx0, gh, gdata, shapes,
             ub, vb, ab, uv, vv, av,
@@ -70,7 +73,6 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
     yd = np.empty(P)
     yv = np.empty(P)
     e = np.empty(P)
-    tmp = np.empty(P)
     sbb = np.empty((N, N))
     sbv = np.zeros((V, N, nmax))
     svb = np.zeros((V, nmax, N))
@@ -91,6 +93,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
     sa = np.empty(P)
     aa_ = np.empty(P)
     first = 0  # first vehicle still able to act on the bridge
+    last = 0  # one past the last vehicle that has left the approach
     if rec_every > 0:
         for n in range(N):
             for p in range(P):
@@ -102,6 +105,8 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
         t = step * dt
         while first < V and x0[ax_hi[first] - 1] + v * t > span:
             first += 1
+        while last < V and start[last] < step:
+            last += 1
         # predictors
         for n in range(N):
             for p in range(P):
@@ -112,7 +117,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
             for m in range(N):
                 sbb[n, m] = 0.0
             sbb[n, n] = mb + dt2 * cb[n] + dt4 * kb[n]
-        for j in range(first, V):
+        for j in range(first, last):
             nj = n_int[j]
             o = dof_off[j]
             for a in range(nj):
@@ -134,7 +139,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                     sbv[j, n, a] = 0.0
                     svb[j, a, n] = 0.0
         # axles
-        for j in range(first, V):
+        for j in range(first, last):
             nj = n_int[j]
             o = dof_off[j]
             for i in range(ax_lo[j], ax_hi[j]):
@@ -206,7 +211,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                     for n in range(N):
                         svb[j, a, n] += cf * phi[n] + dt4 * c0w[i, a] * v * dphi[n]
         # condense the vehicles onto the bridge modes
-        for j in range(first, V):
+        for j in range(first, last):
             nj = n_int[j]
             o = dof_off[j]
             for a in range(nj):
@@ -267,7 +272,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
             for p in range(P):
                 ab[c, p] = bb[c, p] * inv
         # vehicle accelerations and correctors
-        for j in range(first, V):
+        for j in range(first, last):
             nj = n_int[j]
             o = dof_off[j]
             for a in range(nj):
@@ -351,12 +356,12 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
         index of the point and of the step where each occurred, and ``history``.
     """
     N, P = sys.n_modes, excitation.n_profiles
-    u, vel, acc = (np.ascontiguousarray(a, dtype=float) for a in state0)
+    u, vel, acc = (np.ascontiguousarray(a, dtype=float) for a in state0[:3])
+    start = np.asarray(state0[3], np.int64)
     ub, vb, ab = u[:N].copy(), vel[:N].copy(), acc[:N].copy()
     uv, vv, av = u[N:].copy(), vel[N:].copy(), acc[N:].copy()
     if uv.shape[0] == 0:
         uv = vv = av = np.zeros((0, P))
-    nmax = sys.m00.shape[1]
     dinv = np.zeros_like(sys.m00)
     dt = sys.dt
     for j in range(sys.n_int.size):
@@ -375,7 +380,7 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     }
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta,
-            sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, sys.c00, sys.k00, dinv,
+            sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, start, sys.c00, sys.k00, dinv,
             sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w,
             excitation.x_start, excitation.h, excitation.data, shapes,
             ub, vb, ab, uv, vv, av,
@@ -384,5 +389,4 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
             hist, 1 if record else 0)
     if record:
         out["history"] = hist
-    del nmax
     return out

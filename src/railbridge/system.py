@@ -45,6 +45,7 @@ __all__ = [
     "auto_time_step",
     "wheel_input",
     "initial_state",
+    "activation_steps",
     "assemble",
     "integrate_numpy",
     "STEPS_PER_PERIOD",
@@ -226,33 +227,52 @@ def _vehicle_blocks(sys: CoupledSystem, j: int):
             range(sys.ax_lo[j], sys.ax_hi[j]), n)
 
 
-def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProfile | None,
-                  excitation: WheelInput, reference: bool = True) -> tuple[np.ndarray, ...]:
-    """Displacements, velocities and accelerations at t = 0, shape (n_dof, P).
+def activation_steps(sys: CoupledSystem) -> np.ndarray:
+    """For each vehicle, the last step at which all its axles are still on the approach."""
+    first_axle = sys.x0[sys.ax_lo]
+    steps = np.floor(-first_axle / (sys.speed * sys.dt) + 1e-9).astype(np.int64)
+    return np.clip(steps, 0, sys.n_steps)
 
-    The bridge is at rest (no axle is on it yet). Each vehicle starts in its
-    **stationary** response to the harmonic profile on the rigid approach,
-    computed exactly per harmonic from the vehicle's frequency response
-    ``(K00 + i w C00 - w^2 M00)^-1``: the vehicles arrive at the bridge already
-    excited and no start-up transient exists. For a tabulated profile the vehicle
-    starts in quasi-static equilibrium on the profile at rest. Accelerations
+
+def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProfile | None,
+                  excitation: WheelInput, reference: bool = True,
+                  skip_approach: bool = True) -> tuple[np.ndarray, ...]:
+    """Start state ``(u, v, a, start_step)``; u, v, a have shape (n_dof, P).
+
+    The bridge is at rest at t = 0 (no axle is on it yet). For harmonic profiles
+    each vehicle is in its exact **stationary** response to the profile on the
+    rigid approach, from the vehicle's frequency response
+    ``(K00 + i w C00 - w^2 M00)^-1`` per harmonic: the vehicles arrive at the
+    bridge already excited and there is no start-up transient. Because that
+    state is known in closed form at any time, a vehicle need not be integrated
+    while it is on the approach: ``start_step[j]`` is the last step before its
+    first axle reaches the bridge, and the vehicle's rows of u, v, a hold its
+    state at that step. The integrators leave a vehicle alone up to that step.
+
+    For a tabulated profile every vehicle starts at t = 0 in quasi-static
+    equilibrium on the profile at rest (``start_step = 0``) and accelerations
     follow from the equations of motion at t = 0.
+
+    ``skip_approach=False`` starts every vehicle at t = 0 instead (for checks).
     """
     P = excitation.n_profiles
     u = np.zeros((sys.n_dof, P))
     vel = np.zeros((sys.n_dof, P))
+    acc = np.zeros((sys.n_dof, P))
     col = slice(1, None) if reference else slice(None)
     v = sys.speed
+    harmonic = isinstance(profiles, HarmonicProfiles) and profiles.n_profiles > 0
+    start = (activation_steps(sys) if harmonic and skip_approach
+             else np.zeros(sys.n_int.size, np.int64))
     for j in range(sys.n_int.size):
         rows, axr, n = _vehicle_blocks(sys, j)
-        if n == 0:
+        if n == 0 or profiles is None or profiles.n_profiles == 0:
             continue
         m, c, k = sys.m00[j, :n, :n], sys.c00[j, :n, :n], sys.k00[j, :n, :n]
         k0w, c0w = sys.k0w[list(axr), :n].T, sys.c0w[list(axr), :n].T  # (n, a)
-        x_ax = sys.x0[list(axr)]
-        if isinstance(profiles, HarmonicProfiles) and profiles.n_profiles:
+        x_ax = sys.x0[list(axr)] + v * sys.dt * start[j]
+        if harmonic:
             w = profiles.omega * v  # temporal frequencies of the harmonics
-            # H(w) (-(k0w + i w c0w)) summed over the axles with their phase lags
             dyn = k[None] + 1j * w[:, None, None] * c[None] - (w**2)[:, None, None] * m[None]
             rhs = -(k0w[None] + 1j * w[:, None, None] * c0w[None])  # (J, n, a)
             lag = np.exp(1j * np.outer(profiles.omega, x_ax))  # (J, a)
@@ -261,13 +281,15 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
             ph = np.exp(1j * profiles.phase)  # (P, J)
             u[rows, col] = (ph @ e).real.T
             vel[rows, col] = (ph @ (1j * w[:, None] * e)).real.T
-        elif profiles is not None and profiles.n_profiles:
+            acc[rows, col] = (ph @ (-(w**2)[:, None] * e)).real.T
+        else:
             r = excitation.at(x_ax)[0]  # (a, P)
             u[rows, :] = -np.linalg.solve(k, k0w @ r)
-    mm, cc, kk = assemble(sys, 0.0)
-    f = force(sys, 0.0, excitation)
-    acc = np.linalg.solve(mm, f - cc @ vel - kk @ u)
-    return u, vel, acc
+    if not harmonic:
+        mm, cc, kk = assemble(sys, 0.0)
+        f = force(sys, 0.0, excitation)
+        acc = np.linalg.solve(mm, f - cc @ vel - kk @ u)
+    return u, vel, acc, start
 
 
 def assemble(sys: CoupledSystem, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -324,7 +346,10 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
 
     Returns the same dictionary as :func:`railbridge.kernel.integrate`.
     """
-    u, vel, acc = (a.copy() for a in state0)
+    u, vel, acc = (a.copy() for a in state0[:3])
+    start = state0[3]
+    frozen = [(_vehicle_blocks(sys, j)[0], start[j]) for j in range(sys.n_int.size)]
+    held = [(rows, u[rows].copy(), vel[rows].copy(), acc[rows].copy()) for rows, _ in frozen]
     dt = sys.dt
     N, P = sys.n_modes, excitation.n_profiles
     shapes = sys.mode_shapes(points)  # (n_pts, N)
@@ -341,6 +366,11 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
         acc = np.linalg.solve(mm + dt / 2 * cc + dt * dt / 4 * kk, rhs)
         u = ut + dt * dt / 4 * acc
         vel = vt + dt / 2 * acc
+        # A vehicle still on the approach keeps its closed-form start state
+        # (it cannot act on the bridge before then).
+        for (rows, s0), (_, u0, v0, a0) in zip(frozen, held, strict=True):
+            if step <= s0:
+                u[rows], vel[rows], acc[rows] = u0, v0, a0
         _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], step)
         if record:
             hist[step] = u[:N], vel[:N], acc[:N]
