@@ -108,3 +108,72 @@ def test_csv_profile_run(tmp_path):
     cfg.write_text('[irregularity]\nprofile_file = "short.csv"\n')
     res = runner.invoke(app, ["run", str(cfg), "-o", str(tmp_path / "o2")])
     assert res.exit_code == 2 and "covers" in res.output
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    cfg = d / "c.toml"
+    cfg.write_text(SMALL.replace("profiles = 4", "profiles = 12").replace(
+        "speeds = [60, 80, 10]", "speeds = [50, 80, 10]") + "[statistics]\nresamples = 500\n")
+    out = d / "out"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    return out, res.output
+
+
+def test_run_writes_statistics_outputs(small_run):
+    out, text = small_run
+    info = json.loads((out / "summary.json").read_text())
+    for key in ("max_mean_amplification_deflection", "max_mean_amplification_acceleration",
+                "chi_sls_deflection", "chi_sls_acceleration", "chi_ec", "required_profiles",
+                "peak_acceleration_limit_exceeded", "chi_sls_acceleration_speed",
+                "max_mean_amplification_acceleration_speed"):
+        assert key in info, key
+    assert set(info["required_profiles"]) == {"0.5%", "1%", "2.5%", "5%"}
+    rows = (out / "statistics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4
+    assert rows[0].startswith("speed,reference_deflection,mean_deflection,std_deflection")
+    ds = xr.open_zarr(out / "results.zarr")
+    assert "chi_sls_acceleration" in ds and "mean_amplification_acceleration" in ds
+    assert "amplification factors" in text
+    for f in ("amplification.png", "profiles.png", "spectra.pdf"):
+        assert (out / f).is_file()
+
+
+def test_bootstrap_and_fit_commands(small_run):
+    out, _ = small_run
+    res = runner.invoke(app, ["bootstrap", str(out), "--resamples", "300"])
+    assert res.exit_code == 0, res.output
+    assert "required profiles" in res.output
+    assert (out / "bootstrap_acceleration.csv").is_file()
+    assert (out / "bootstrap_convergence_acceleration.png").is_file()
+    assert (out / "bootstrap_histograms_acceleration.png").is_file()
+    res = runner.invoke(app, ["fit", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "lognormal" in res.output
+    assert (out / "fit_histograms_acceleration.png").is_file()
+    res = runner.invoke(app, ["bootstrap", str(out / "nowhere")])
+    assert res.exit_code == 2
+
+
+def test_adaptive_profiles(tmp_path):
+    cfg = tmp_path / "a.toml"
+    cfg.write_text(SMALL.replace("profiles = 4", 'profiles = "auto"\nbatch_profiles = 8\n'
+                                 "max_profiles = 24\ncriterion = 0.05")
+                   + "[statistics]\nresamples = 300\n")
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    info = json.loads((out / "summary.json").read_text())
+    ad = info["adaptive"]
+    assert 8 <= ad["profiles_run"] <= 24
+    assert ad["converged"] == (ad["required"] <= ad["profiles_run"])
+    # Profiles of an adaptive run are the first profiles of a fixed run with the same seed.
+    fixed = tmp_path / "f.toml"
+    fixed.write_text(SMALL.replace("profiles = 4", f"profiles = {ad['profiles_run']}"))
+    out2 = tmp_path / "o2"
+    assert runner.invoke(app, ["run", str(fixed), "-o", str(out2)]).exit_code == 0
+    a = xr.open_zarr(out / "results.zarr").peak_acceleration.values
+    b = xr.open_zarr(out2 / "results.zarr").peak_acceleration.values
+    np.testing.assert_allclose(a, b, rtol=1e-12)

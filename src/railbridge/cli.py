@@ -40,11 +40,10 @@ def run(
     outdir: Annotated[Path, typer.Option("-o", "--outdir", help="Output folder.")] = Path("out"),
     workers: Annotated[int | None, typer.Option(help="Threads (default: all cores).")] = None,
 ) -> None:
-    """Run one bridge + train over speeds x profiles; write results.zarr, config.toml, a plot."""
+    """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
+    statistics.csv, config.toml and figures in OUTDIR."""
     from .config import build_run, load_config
-    from .plots import plot_spectra
-    from .simulate import simulate
-    from .statistics import response_statistics
+    from .irregularity import Spectrum
 
     try:
         cfg = load_config(config)
@@ -53,7 +52,9 @@ def run(
         _fail(str(exc))
         return
     resolved = cfg.resolved()
-    n_prof = profiles.n_profiles if profiles is not None else 0
+    an, st = cfg.analysis, cfg.statistics
+    auto = isinstance(profiles, Spectrum)
+    n_prof = ("auto" if auto else profiles.n_profiles if profiles is not None else 0)
     console.print(f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
                   f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
                   f"{len(speeds)} speeds x {n_prof} profiles + reference")
@@ -62,15 +63,47 @@ def run(
                   TimeRemainingColumn(), console=console, transient=False) as bar:
         task = bar.add_task("simulating", total=1.0)
         try:
-            ds = simulate(bridge, train, speeds, profiles, workers=workers,
-                          progress=lambda f: bar.update(task, completed=f), **kwargs)
+            if auto:
+                from .adaptive import simulate_adaptive
+                ds = simulate_adaptive(bridge, train, speeds, profiles,
+                                       harmonics=cfg.irregularity.harmonics, seed=an.seed,
+                                       s_limit=an.criterion, batch=an.batch_profiles,
+                                       max_profiles=an.max_profiles, workers=workers,
+                                       progress=lambda f: bar.update(task, completed=f), **kwargs)
+            else:
+                from .simulate import simulate
+                ds = simulate(bridge, train, speeds, profiles, workers=workers,
+                              progress=lambda f: bar.update(task, completed=f), **kwargs)
         except (ValueError, InputError) as exc:
             _fail(str(exc))
             return
-    stats = response_statistics(ds)
-    ds = ds.merge(stats)
+    _write_outputs(ds, resolved, outdir, st.pf, st.resamples, st.acceleration_limit,
+                   st.significance, an.seed)
+
+
+def _write_outputs(ds, resolved: dict, outdir: Path, pf: float, resamples: int,
+                   acceleration_limit: float, significance: float, seed: int) -> None:
+    import csv
+
+    from .plots import plot_amplification, plot_profiles, plot_spectra
+    from .statistics import analyse, fit_distributions, statistics_table, summary
+
+    ds = ds.merge(analyse(ds, pf=pf, resamples=resamples, seed=seed))
     ds.attrs["config"] = json.dumps(resolved)
     ds.attrs["railbridge_version"] = __version__
+    ds.attrs["seed"] = seed
+    info = summary(ds, pf=pf, acceleration_limit=acceleration_limit)
+    if "required_profiles" in ds.attrs:
+        info["adaptive"] = {"profiles_run": int(ds.sizes["profile"]),
+                            "required": int(ds.attrs["required_profiles"]),
+                            "converged": bool(ds.attrs["adaptive_converged"]),
+                            "criterion": float(ds.attrs["adaptive_criterion"])}
+    if ds.sizes["profile"] >= 8:
+        fits = {q: fit_distributions(ds[f"peak_{q}"], significance)
+                for q in ("deflection", "acceleration")}
+        info["fits"] = {q: {str(d): {"acceptance_rate": float(f.acceptance_rate.sel(distribution=d)),
+                                     "mean_p_value": float(f.mean_p_value.sel(distribution=d))}
+                            for d in f.distribution.values} for q, f in fits.items()}
     # Write into a scratch folder first so a failure leaves no half-written output.
     outdir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".railbridge-", dir=outdir.parent))
@@ -79,7 +112,16 @@ def run(
             warnings.simplefilter("ignore", UserWarning)  # zarr v3 consolidated-metadata note
             ds.to_zarr(tmp / "results.zarr", mode="w")
         (tmp / "config.toml").write_text(tomli_w.dumps(resolved))
+        (tmp / "summary.json").write_text(json.dumps(info, indent=2))
+        rows = statistics_table(ds)
+        with open(tmp / "statistics.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
         plot_spectra(ds, tmp / "spectra")
+        if ds.sizes["profile"]:
+            plot_amplification(ds, tmp / "amplification")
+        _example_profiles(resolved, tmp / "profiles", plot_profiles)
         outdir.mkdir(parents=True, exist_ok=True)
         for item in tmp.iterdir():
             target = outdir / item.name
@@ -90,26 +132,203 @@ def run(
             item.replace(target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    _print_summary(ds)
-    console.print(f"wrote {outdir / 'results.zarr'}, {outdir / 'config.toml'}, "
-                  f"{outdir / 'spectra.png'} (.pdf)")
+    _print_summary(ds, info)
+    console.print(f"wrote {outdir}/: results.zarr, summary.json, statistics.csv, config.toml, "
+                  f"spectra.png, amplification.png, profiles.png (and .pdf)")
 
 
-def _print_summary(ds) -> None:
+def _example_profiles(resolved: dict, path: Path, plot) -> None:
+    from .irregularity import german_spectrum, harmonic_profiles
+
+    x = np.arange(0.0, 50.0, 0.05)
+    seed = int(resolved["analysis"]["seed"])
+    curves = {f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
+              for a in (0.0, 0.5, 1.0)}
+    plot(x, curves, path)
+
+
+def _print_summary(ds, info: dict | None = None) -> None:
     table = Table(title="peak responses (maximum over speeds)")
-    table.add_column("quantity")
-    table.add_column("reference")
-    table.add_column("mean")
-    table.add_column("95 % quantile")
-    table.add_column("at speed [m/s]")
+    for col in ("quantity", "reference", "mean", "95 % quantile", "at speed [m/s]"):
+        table.add_column(col)
+    has = ds.sizes["profile"] > 0
     for q, unit, scale in (("deflection", "mm", 1e3), ("acceleration", "m/s²", 1.0)):
         ref = ds[f"reference_peak_{q}"]
-        mean = ds[f"mean_{q}"] if ds.sizes["profile"] else ref
+        mean = ds[f"mean_{q}"] if has else ref
         k = int(np.argmax(mean.values))
-        q95 = ds[f"q95_{q}"].values[k] * scale if ds.sizes["profile"] else float("nan")
+        q95 = ds[f"q95_{q}"].values[k] * scale if has else float("nan")
         table.add_row(f"{q} [{unit}]", f"{float(ref.max()) * scale:.4g}",
-                      f"{float(mean[k]) * scale:.4g}", f"{q95:.4g}",
-                      f"{float(ds.speed[k]):g}")
+                      f"{float(mean[k]) * scale:.4g}", f"{q95:.4g}", f"{float(ds.speed[k]):g}")
+    console.print(table)
+    if not info or not has:
+        return
+    t2 = Table(title="amplification factors (maximum over speeds)")
+    for col in ("quantity", "max mean χ", "max std χ", "χ_SLS", "χ_EC = 1 + φ", "1 + φ/2"):
+        t2.add_column(col)
+    for q in ("deflection", "acceleration"):
+        t2.add_row(q, f"{info[f'max_mean_amplification_{q}']:.3f} "
+                      f"@ {info[f'max_mean_amplification_{q}_speed']:g} m/s",
+                   f"{info[f'max_std_amplification_{q}']:.3f}",
+                   f"{info[f'chi_sls_{q}']:.3f} @ {info[f'chi_sls_{q}_speed']:g} m/s",
+                   f"{info['chi_ec']:.3f}", f"{info['chi_ec_careful_maintenance']:.3f}")
+    console.print(t2)
+    req = ", ".join(f"{k}: {v}" for k, v in info.get("required_profiles", {}).items())
+    if req:
+        console.print(f"required profiles (bootstrap, s_r below): {req}")
+    if "peak_acceleration_limit_exceeded" in info:
+        flag = "EXCEEDED" if info["peak_acceleration_limit_exceeded"] else "met"
+        console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: {flag} "
+                      f"(design value max {info['design_acceleration_max']:.3g} m/s²)")
+
+
+def _open_results(path: Path):
+    import xarray as xr
+
+    store = path / "results.zarr" if (path / "results.zarr").exists() else path
+    if not store.exists():
+        _fail(f"{path}: no results.zarr found")
+    try:
+        return xr.open_zarr(store).load()
+    except Exception as exc:  # noqa: BLE001 - any unreadable store is the user's input problem
+        _fail(f"{store}: cannot read results ({type(exc).__name__}: {exc})".splitlines()[0])
+
+
+@app.command()
+def bootstrap(
+    results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
+    speed: Annotated[float | None, typer.Option(help="Speed [m/s] for the figures "
+                                                "(default: where the mean peak acceleration "
+                                                "is largest).")] = None,
+    quantity: Annotated[str, typer.Option(help="deflection or acceleration.")] = "acceleration",
+    resamples: Annotated[int, typer.Option(min=10, help="K resamples per size.")] = 5000,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    outdir: Annotated[Path | None, typer.Option("-o", "--outdir",
+                                                help="Folder for figures and CSV "
+                                                "(default: RESULTS).")] = None,
+) -> None:
+    """The modified bootstrap study (paper §3.2) on stored results: required profiles per speed."""
+    import csv
+
+    from .plots import plot_bootstrap_histograms, plot_convergence
+    from .statistics import SLOPE_LIMITS, convergence
+    from .statistics import bootstrap as run_bootstrap
+
+    if quantity not in ("deflection", "acceleration"):
+        _fail(f"--quantity: must be 'deflection' or 'acceleration', got {quantity!r}")
+    ds = _open_results(results)
+    if ds.sizes["profile"] < 4:
+        _fail(f"{results}: the bootstrap needs at least 4 profiles, found {ds.sizes['profile']}")
+    out = outdir or (results if results.suffix != ".zarr" else results.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    peaks = ds[f"peak_{quantity}"]
+    bs = run_bootstrap(peaks, resamples=resamples, seed=seed)
+    cv = convergence(bs)
+    table = Table(title=f"required profiles for peak {quantity} (max over speeds)")
+    table.add_column("s_r below")
+    table.add_column("mean")
+    table.add_column("std")
+    for lim in SLOPE_LIMITS:
+        table.add_row(f"{100 * lim:g} %", str(int(cv.required_means.sel(slope_limit=lim).max())),
+                      str(int(cv.required_stds.sel(slope_limit=lim).max())))
+    console.print(table)
+    with open(out / f"bootstrap_{quantity}.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speed", "a", "b", "c"] + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
+                   + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS])
+        for k, v in enumerate(ds.speed.values):
+            w.writerow([float(v)] + [float(cv[f"{c}_means"][k]) for c in "abc"]
+                       + [int(x) for x in cv.required_means[k].values]
+                       + [int(x) for x in cv.required_stds[k].values])
+    v = float(speed) if speed is not None else float(
+        ds.speed[int(np.argmax(peaks.mean("profile").values))])
+    vv = float(ds.speed.sel(speed=v, method="nearest"))
+    unit = "mm" if quantity == "deflection" else "m/s²"
+    scale = 1e3 if quantity == "deflection" else 1.0
+    x = peaks.sel(speed=vv).values * scale
+    n0 = x.size
+    sizes = sorted({s for s in (20, 100, n0) if s <= n0})
+    plot_bootstrap_histograms(x, sizes, out / f"bootstrap_histograms_{quantity}", resamples, seed,
+                              unit, f"peak {quantity} at v = {vv:g} m/s")
+    bsv = bs.sel(speed=vv) * scale
+    cvv = convergence(bs.sel(speed=[vv]) * scale).isel(speed=0)
+    plot_convergence(bsv, cvv, out / f"bootstrap_convergence_{quantity}", unit,
+                     f"peak {quantity} at v = {vv:g} m/s")
+    ci = float(cv.confidence_means.sel(speed=vv).sel(
+        size=int(cv.required_means.sel(speed=vv, slope_limit=0.01)), method="nearest"))
+    a, b, c = (float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc")
+    console.print(f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %) "
+                  f"{int(cv.required_means.sel(speed=vv, slope_limit=0.01))}; 95 % bounds "
+                  f"±{ci:.2f} % of the mean")
+    console.print(f"wrote {out}/bootstrap_{quantity}.csv and figures")
+
+
+@app.command()
+def fit(
+    results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
+    significance: Annotated[float, typer.Option(min=1e-6, max=0.5)] = 0.05,
+    speeds: Annotated[list[float] | None, typer.Option("--speed", help="Speeds [m/s] for the "
+                                                       "histograms (repeatable).")] = None,
+    outdir: Annotated[Path | None, typer.Option("-o", "--outdir")] = None,
+) -> None:
+    """Normal, log-normal and GEV fits of the peaks per speed, chi-square test (paper §3.4)."""
+    from .plots import plot_fit_histograms
+    from .statistics import fit_distributions
+
+    ds = _open_results(results)
+    if ds.sizes["profile"] < 8:
+        _fail(f"{results}: fits need at least 8 profiles, found {ds.sizes['profile']}")
+    out = outdir or (results if results.suffix != ".zarr" else results.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
+    table = Table(title=f"chi-square goodness of fit at {100 * significance:g} % "
+                        f"({fits['deflection'].attrs['bins']} bins)")
+    for col in ("peak", "distribution", "accepted [% of speeds]", "mean p-value [%]"):
+        table.add_column(col)
+    rows = []
+    for q, f in fits.items():
+        for d in f.distribution.values:
+            acc = 100 * float(f.acceptance_rate.sel(distribution=d))
+            pm = 100 * float(f.mean_p_value.sel(distribution=d))
+            table.add_row(q, str(d), f"{acc:.1f}", f"{pm:.1f}")
+            rows.append({"peak": q, "distribution": str(d), "acceptance_rate": acc / 100,
+                         "mean_p_value": pm / 100})
+    console.print(table)
+    (out / "fits.json").write_text(json.dumps(rows, indent=2))
+    chosen = speeds or [float(ds.speed[len(ds.speed) // 3]), float(ds.speed[2 * len(ds.speed) // 3])]
+    for q in ("deflection", "acceleration"):
+        plot_fit_histograms(ds, fits, chosen, out / f"fit_histograms_{q}", q)
+    console.print(f"wrote {out}/fits.json and fit_histograms_*.png")
+
+
+@app.command()
+def eurocode(
+    span: Annotated[float, typer.Option(help="Span L [m].", min=1e-9)],
+    frequency: Annotated[float, typer.Option(help="First bending frequency n0 [Hz].", min=1e-9)],
+    speed: Annotated[float, typer.Option(help="Train speed [m/s] (alpha = min(v/22, 1)).",
+                                         min=0.0)] = 22.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """EN 1991-2 quantities: frequency band, Table 6.6 damping, phi and chi_EC."""
+    from .eurocode import eurocode_check
+
+    ec = eurocode_check(span, frequency, speed)
+    if as_json:
+        typer.echo(json.dumps(ec.to_dict(), indent=2))
+        return
+    table = Table(title=f"EN 1991-2 for L = {span:g} m, n0 = {frequency:g} Hz, v = {speed:g} m/s")
+    table.add_column("quantity")
+    table.add_column("value")
+    band = "inside" if ec.frequency_in_band else "OUTSIDE"
+    table.add_row("frequency band [Hz]", f"{ec.frequency_lower:.3f} .. {ec.frequency_upper:.3f} "
+                  f"({band})")
+    table.add_row("damping, steel / composite [%]", f"{100 * ec.damping_steel:.3f}")
+    table.add_row("damping, prestressed concrete [%]", f"{100 * ec.damping_prestressed:.3f}")
+    table.add_row("damping, reinforced concrete [%]", f"{100 * ec.damping_reinforced:.3f}")
+    table.add_row("additional damping, L < 30 m [%]", f"{100 * ec.additional_damping:.3f}")
+    table.add_row("phi [-]", f"{ec.phi:.4f}")
+    table.add_row("chi_EC = 1 + phi", f"{ec.chi_ec:.4f}")
+    table.add_row("1 + phi/2 (careful maintenance)", f"{ec.chi_ec_careful:.4f}")
+    table.add_row("deck acceleration limits [m/s²]", "3.5 ballasted, 5.0 direct fastening")
     console.print(table)
 
 

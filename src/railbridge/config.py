@@ -81,7 +81,10 @@ class AnalysisConfig(_Strict):
     """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
 
     speeds: tuple[Pos, Pos, Pos] | list[Pos] = (10.0, 90.0, 1.0)
-    profiles: Annotated[int, Field(ge=0, le=1_000_000)] = 150
+    profiles: Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"] = 150
+    max_profiles: Annotated[int, Field(ge=4, le=1_000_000)] = 1000
+    batch_profiles: Annotated[int, Field(ge=4, le=100_000)] = 50
+    criterion: Annotated[float, Field(gt=0, lt=1)] = 0.01
     seed: Annotated[int, Field(ge=0)] = 2019
     time_step: Literal["auto"] | Pos = "auto"
     steps_per_period: Annotated[int, Field(ge=4, le=10000)] = 40
@@ -108,6 +111,15 @@ class AnalysisConfig(_Strict):
         return list(s)
 
 
+class StatisticsConfig(_Strict):
+    """``[statistics]``: exceedance probability, bootstrap resamples, deck limit [m/s^2]."""
+
+    pf: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
+    resamples: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
+    acceleration_limit: Pos = 3.5
+    significance: Annotated[float, Field(gt=0, lt=1)] = 0.05
+
+
 class RunConfig(_Strict):
     """A whole run configuration (``railbridge run CONFIG.toml``)."""
 
@@ -115,6 +127,7 @@ class RunConfig(_Strict):
     train: TrainConfig = TrainConfig()
     irregularity: IrregularityConfig = IrregularityConfig()
     analysis: AnalysisConfig = AnalysisConfig()
+    statistics: StatisticsConfig = StatisticsConfig()
 
     def resolved(self) -> dict:
         """Plain dict of every key with its value (for ``config.toml`` and attributes)."""
@@ -135,7 +148,8 @@ def _drop_none(d: Any) -> Any:
     return d
 
 
-_KEYS = model_keys(RunConfig, BridgeConfig, TrainConfig, IrregularityConfig, AnalysisConfig)
+_KEYS = model_keys(RunConfig, BridgeConfig, TrainConfig, IrregularityConfig, AnalysisConfig,
+                   StatisticsConfig)
 
 
 def config_from_dict(data: dict, source: str = "config") -> RunConfig:
@@ -177,7 +191,9 @@ def build_run(cfg: RunConfig):
     """Objects for :func:`railbridge.simulate.simulate` from a validated config.
 
     Returns ``(bridge, train, profiles, speeds, kwargs)``; raises InputError
-    naming the key for anything the schema alone cannot check.
+    naming the key for anything the schema alone cannot check. With
+    ``profiles = "auto"`` the ``profiles`` item is the :class:`Spectrum` to draw
+    from (see :func:`railbridge.adaptive.simulate_adaptive`).
     """
     from .bridge import Bridge
     from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles, read_profile_csv
@@ -207,10 +223,18 @@ def build_run(cfg: RunConfig):
         wl = tuple(resolved["irregularity"]["wavelengths"])
         q = resolved["irregularity"]["quality"]
         spec = german_spectrum(q, wl) if irr.psd == "german" else fra_spectrum(int(q), wl)
+        if an.profiles == "auto":
+            if resolved["irregularity"]["amplitude"] != 1.0:
+                raise InputError("irregularity.amplitude: not supported with profiles = 'auto'")
+            return bridge, train, spec, speeds, _kwargs(cfg)
         profiles = harmonic_profiles(spec, an.profiles, irr.harmonics, an.seed)
         if resolved["irregularity"]["amplitude"] != 1.0:
             profiles = profiles.scaled(resolved["irregularity"]["amplitude"])
-    kwargs = dict(model=cfg.train.model, time_step=an.time_step,
-                  steps_per_period=an.steps_per_period, approach=an.approach,
-                  free_vibration=an.free_vibration, points=an.points)
-    return bridge, train, profiles, speeds, kwargs
+    return bridge, train, profiles, speeds, _kwargs(cfg)
+
+
+def _kwargs(cfg: RunConfig) -> dict:
+    an = cfg.analysis
+    return dict(model=cfg.train.model, time_step=an.time_step,
+                steps_per_period=an.steps_per_period, approach=an.approach,
+                free_vibration=an.free_vibration, points=an.points)

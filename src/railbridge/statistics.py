@@ -1,14 +1,47 @@
-"""Response statistics over the profiles: moments, quantiles, amplification factors.
+"""Statistics of the Monte Carlo peaks: moments, modified bootstrap, fits, design values.
 
-Amplification factor ``chi = peak with irregular rails / peak with perfect rails``
-per profile and speed (paper §3-§4).
+* :func:`response_statistics` - mean, std, 95 % quantile, reference and
+  amplification factors ``chi = peak / reference`` per speed (paper §3.1).
+* :func:`bootstrap` / :func:`convergence` - the paper's modified bootstrap
+  (§3.2): resample sizes Nl <= N0, K resamples, fit ``sigma_f = a Nl^b + c``,
+  relative slope ``s_r = (Nl / 5)^(b - 1)`` and the required sample size.
+* :func:`fit_distributions` - normal, log-normal and GEV fits per speed with a
+  chi-square goodness-of-fit test (§3.4), all from scipy.stats.
+* :func:`design_values` - chi_SLS at an exceedance probability (eqs. 19-21).
+
+References
+----------
+.. [1] Paper §3.2-§4 and FACTS.md §4.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.optimize
+import scipy.stats
 import xarray as xr
 
-__all__ = ["response_statistics"]
+__all__ = [
+    "response_statistics",
+    "bootstrap",
+    "fit_convergence",
+    "relative_slope",
+    "required_sample_size",
+    "convergence",
+    "fit_distributions",
+    "chi_square_test",
+    "chi_sls_normal",
+    "chi_sls_lognormal",
+    "design_values",
+    "SLOPE_LIMITS",
+]
+
+#: The paper's relative-slope criteria.
+SLOPE_LIMITS = (0.005, 0.01, 0.025, 0.05)
+QUANTITIES = (("deflection", "m"), ("acceleration", "m/s^2"))
 
 
 def response_statistics(ds: xr.Dataset, quantile: float = 0.95) -> xr.Dataset:
@@ -26,19 +59,380 @@ def response_statistics(ds: xr.Dataset, quantile: float = 0.95) -> xr.Dataset:
     xarray.Dataset
         For ``deflection`` [m] and ``acceleration`` [m/s^2]: ``mean_*``, ``std_*``
         (sample std, ddof = 1), ``q95_*``, ``reference_*``, and the amplification
-        factors' ``mean_amplification_*`` and ``std_amplification_*`` [-].
+        factors' ``mean_amplification_*``, ``std_amplification_*`` and
+        ``q95_amplification_*`` [-].
     """
     out = {}
-    for q, unit in (("deflection", "m"), ("acceleration", "m/s^2")):
+    tag = f"q{round(quantile * 100)}"
+    for q, unit in QUANTITIES:
         peaks = ds[f"peak_{q}"]
         ref = ds[f"reference_peak_{q}"]
         ddof = 1 if peaks.sizes["profile"] > 1 else 0
         out[f"mean_{q}"] = peaks.mean("profile").assign_attrs(units=unit)
         out[f"std_{q}"] = peaks.std("profile", ddof=ddof).assign_attrs(units=unit)
-        out[f"q{round(quantile * 100)}_{q}"] = (
-            peaks.quantile(quantile, dim="profile").drop_vars("quantile").assign_attrs(units=unit))
+        out[f"{tag}_{q}"] = (peaks.quantile(quantile, dim="profile").drop_vars("quantile")
+                             .assign_attrs(units=unit))
         out[f"reference_{q}"] = ref.assign_attrs(units=unit)
         chi = peaks / ref
+        out[f"amplification_{q}"] = chi.assign_attrs(units="1", long_name="peak / reference")
         out[f"mean_amplification_{q}"] = chi.mean("profile").assign_attrs(units="1")
         out[f"std_amplification_{q}"] = chi.std("profile", ddof=ddof).assign_attrs(units="1")
+        out[f"{tag}_amplification_{q}"] = (chi.quantile(quantile, dim="profile")
+                                           .drop_vars("quantile").assign_attrs(units="1"))
     return xr.Dataset(out)
+
+
+# --------------------------------------------------------------------------------------
+# Modified bootstrap (paper §3.2)
+
+
+def default_sizes(n0: int, count: int = 40) -> np.ndarray:
+    """Resample sizes: every even size up to 20, then ``count`` even sizes spaced
+    geometrically up to N0 (N0 itself included)."""
+    if n0 < 2:
+        return np.array([n0])
+    small = np.arange(2, min(20, n0) + 1, 2)
+    big = 2 * np.round(np.geomspace(20, n0, count) / 2).astype(int) if n0 > 20 else np.array([], int)
+    out = np.unique(np.concatenate([small, big, [n0]]))
+    return out[(out >= 2) & (out <= n0)]
+
+
+def bootstrap(samples: xr.DataArray, sizes: Sequence[int] | None = None, resamples: int = 5000,
+              seed: int | np.random.SeedSequence = 0, dim: str = "profile") -> xr.Dataset:
+    """Modified bootstrap of the sample mean and standard deviation.
+
+    For each resample size Nl, K resamples of Nl values are drawn with
+    replacement from the N0 values along ``dim``; for each, the mean and the
+    sample std (ddof = 1). Vectorised over every other dimension (speeds): the
+    same draws serve all speeds, gathered directly for small Nl and as count
+    vectors times the data (one matrix product) for large Nl.
+
+    Parameters
+    ----------
+    samples : xarray.DataArray
+        Peaks with dimension ``dim`` (N0 values) and any others (e.g. speed).
+    sizes : sequence of int, optional
+        Resample sizes Nl (default 2, 4, ..., N0).
+    resamples : int
+        K (paper: 5000).
+    seed : int or SeedSequence
+        Root seed (the same resampling counts serve every speed).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``mean_of_means``, ``std_of_means`` (sigma_Nl), ``mean_of_stds``,
+        ``std_of_stds`` with dimensions (size, ...).
+    """
+    x = samples.transpose(dim, ...)
+    n0 = x.sizes[dim]
+    other = [d for d in x.dims if d != dim]
+    flat = x.values.reshape(n0, -1)
+    shift = flat.mean(axis=0)
+    xc = flat - shift  # centring keeps the second-moment formula accurate
+    xc2 = xc * xc
+    sizes = default_sizes(n0) if sizes is None else np.asarray(sizes, int)
+    if np.any(sizes < 2):
+        raise ValueError("resample sizes must be >= 2 (the sample std needs two values)")
+    root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    res = np.empty((4, sizes.size, flat.shape[1]))
+    for k, nl in enumerate(sizes):
+        rng = np.random.default_rng(np.random.SeedSequence(root.entropy,
+                                                           spawn_key=(*root.spawn_key, int(nl))))
+        idx = rng.integers(0, n0, size=(resamples, int(nl)))
+        if nl * 8 <= n0:  # few draws: gather directly, in blocks to bound memory
+            m1 = np.empty((resamples, flat.shape[1]))
+            m2 = np.empty_like(m1)
+            blk = max(1, 2**24 // max(1, int(nl) * flat.shape[1]))
+            for s0 in range(0, resamples, blk):
+                g = xc[idx[s0:s0 + blk]]  # (k, Nl, S)
+                m1[s0:s0 + blk] = g.mean(axis=1)
+                m2[s0:s0 + blk] = (g * g).mean(axis=1)
+        else:  # many draws: a resample is a count vector; one matrix product for all speeds
+            rows = np.repeat(np.arange(resamples) * n0, int(nl))
+            counts = np.bincount(rows + idx.ravel(), minlength=resamples * n0)
+            counts = counts.reshape(resamples, n0).astype(float)
+            m1 = counts @ xc / nl
+            m2 = counts @ xc2 / nl
+        var = np.maximum(m2 - m1 * m1, 0.0) * nl / (nl - 1)
+        means, stds = m1 + shift, np.sqrt(var)
+        res[:, k] = means.mean(0), means.std(0, ddof=1), stds.mean(0), stds.std(0, ddof=1)
+    shape = (sizes.size, *[x.sizes[d] for d in other])
+    coords = {d: x[d] for d in other if d in x.coords}
+    coords["size"] = ("size", sizes, {"long_name": "resample size Nl"})
+    units = samples.attrs.get("units", "")
+    names = ("mean_of_means", "std_of_means", "mean_of_stds", "std_of_stds")
+    return xr.Dataset(
+        {n: (("size", *other), res[i].reshape(shape), {"units": units}) for i, n in enumerate(names)},
+        coords=coords, attrs={"resamples": resamples, "n0": n0})
+
+
+def _power_law(n, a, b, c):
+    return a * n**b + c
+
+
+def fit_convergence(sizes: np.ndarray, sigma: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares fit of ``sigma_f(Nl) = a Nl^b + c`` (scipy ``curve_fit``)."""
+    sizes = np.asarray(sizes, float)
+    sigma = np.asarray(sigma, float)
+    ok = np.isfinite(sigma)
+    if ok.sum() < 3 or np.allclose(sigma[ok], 0):
+        return (0.0, -0.5, 0.0)
+    s0 = float(sigma[ok][0] * math.sqrt(sizes[ok][0]))
+    try:
+        popt, _ = scipy.optimize.curve_fit(_power_law, sizes[ok], sigma[ok], p0=(s0, -0.5, 0.0),
+                                           maxfev=20000)
+    except RuntimeError:
+        return (s0, -0.5, 0.0)
+    return tuple(float(v) for v in popt)  # type: ignore[return-value]
+
+
+def relative_slope(size: np.ndarray | float, b: float) -> np.ndarray:
+    """``s_r(Nl) = sigma_f'(Nl) / sigma_f'(5) = (Nl / 5)^(b - 1)``."""
+    return (np.asarray(size, float) / 5.0) ** (b - 1.0)
+
+
+def required_sample_size(b: float, s_limit: float, step: int = 2) -> int:
+    """Smallest resample size on the grid 2, 4, 6, ... where ``s_r < s_limit``.
+
+    The even grid reproduces the paper's worked example (b = -0.486 gives 112,
+    178, 60, 38 for 1 %, 0.5 %, 2.5 %, 5 %); the exact root is
+    ``5 s_limit^(1 / (b - 1))``.
+    """
+    if not b < 1:
+        return 0
+    exact = 5.0 * s_limit ** (1.0 / (b - 1.0))
+    n = step * math.floor(exact / step) + step  # strictly above the root
+    return int(n)
+
+
+def convergence(bs: xr.Dataset, limits: Sequence[float] = SLOPE_LIMITS) -> xr.Dataset:
+    """Fit the bootstrap spreads and find the required sample sizes.
+
+    For each of ``std_of_means`` and ``std_of_stds`` (and every speed) returns
+    the fitted ``a``, ``b``, ``c`` and the ``required`` Nl per slope limit, and
+    the 95 % confidence half-width ``1.96 sigma_Nl`` in % of the mean.
+    """
+    sizes = bs["size"].values
+    out = {}
+    for stat, ref in (("means", "mean_of_means"), ("stds", "mean_of_stds")):
+        da = bs[f"std_of_{stat}"]
+        other = [d for d in da.dims if d != "size"]
+        flat = da.transpose("size", ...).values.reshape(sizes.size, -1)
+        abc = np.array([fit_convergence(sizes, flat[:, i]) for i in range(flat.shape[1])])
+        req = np.array([[required_sample_size(b, s) for s in limits] for b in abc[:, 1]])
+        shape = [da.sizes[d] for d in other]
+        for i, name in enumerate("abc"):
+            out[f"{name}_{stat}"] = (other, abc[:, i].reshape(shape))
+        out[f"required_{stat}"] = ((*other, "slope_limit"), req.reshape((*shape, len(limits))))
+        mean = bs[ref]
+        out[f"confidence_{stat}"] = (100 * 1.96 * da / mean).assign_attrs(
+            units="%", long_name="95 % half-width 1.96 sigma_Nl in % of the mean")
+    coords = {d: bs[d] for d in bs.coords if d != "size"}
+    coords["slope_limit"] = ("slope_limit", np.asarray(limits, float))
+    coords["size"] = bs["size"]
+    return xr.Dataset(out, coords=coords)
+
+
+# --------------------------------------------------------------------------------------
+# Distribution fits (paper §3.4)
+
+DISTRIBUTIONS = {
+    "normal": (scipy.stats.norm, {}),
+    "lognormal": (scipy.stats.lognorm, {"floc": 0.0}),
+    "gev": (scipy.stats.genextreme, {}),
+}
+
+
+def n_bins(n: int) -> int:
+    """Number of equiprobable chi-square bins: ``ceil(2 n^(2/5))`` (Mann-Wald rule), >= 5."""
+    return max(5, math.ceil(2.0 * n**0.4))
+
+
+def chi_square_test(x: np.ndarray, dist, params: tuple, n_fitted: int) -> tuple[float, float]:
+    """Chi-square goodness of fit with equiprobable bins under the fitted distribution.
+
+    Returns ``(statistic, p_value)`` with ``k - 1 - n_fitted`` degrees of freedom
+    (scipy ``chisquare`` with ``ddof = n_fitted``).
+    """
+    x = np.asarray(x, float)
+    k = n_bins(x.size)
+    edges = dist.ppf(np.linspace(0, 1, k + 1)[1:-1], *params)
+    observed = np.bincount(np.searchsorted(edges, x), minlength=k)
+    expected = np.full(k, x.size / k)
+    stat, p = scipy.stats.chisquare(observed, expected, ddof=n_fitted)
+    return float(stat), float(p)
+
+
+def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
+                      distributions: Sequence[str] = ("normal", "lognormal", "gev")) -> xr.Dataset:
+    """Fit each distribution to the peaks at every speed and test it.
+
+    Returns ``params(distribution, speed, param)``, ``statistic``, ``p_value`` and
+    ``accepted`` (p >= alpha) per distribution and speed, plus the acceptance rate
+    and mean p-value across speeds in the attributes and as variables.
+    """
+    x = peaks.transpose("speed", "profile").values
+    nd, ns = len(distributions), x.shape[0]
+    params = np.full((nd, ns, 3), np.nan)
+    stat = np.full((nd, ns), np.nan)
+    pval = np.full((nd, ns), np.nan)
+    for i, name in enumerate(distributions):
+        dist, fixed = DISTRIBUTIONS[name]
+        for s in range(ns):
+            xs = x[s]
+            if xs.size < 8 or np.ptp(xs) == 0:
+                continue
+            pr = dist.fit(xs, **fixed)
+            params[i, s, :len(pr)] = pr
+            stat[i, s], pval[i, s] = chi_square_test(xs, dist, pr, len(pr) - len(fixed))
+    accepted = pval >= alpha
+    ds = xr.Dataset(
+        {
+            "params": (("distribution", "speed", "param"), params),
+            "statistic": (("distribution", "speed"), stat),
+            "p_value": (("distribution", "speed"), pval),
+            "accepted": (("distribution", "speed"), accepted),
+            "acceptance_rate": ("distribution", np.nanmean(np.where(np.isnan(pval), np.nan,
+                                                                    accepted), axis=1)),
+            "mean_p_value": ("distribution", np.nanmean(pval, axis=1)),
+        },
+        coords={"distribution": list(distributions), "speed": peaks["speed"].values,
+                "param": ["p0", "p1", "p2"]},
+        attrs={"alpha": alpha, "bins": f"equiprobable, ceil(2 N^0.4) = {n_bins(x.shape[1])}",
+               "params": "scipy.stats order: norm (loc, scale), lognorm (s, loc=0, scale), "
+                         "genextreme (c, loc, scale)"},
+    )
+    return ds
+
+
+# --------------------------------------------------------------------------------------
+# Design values (paper eqs. 19-21)
+
+
+def chi_sls_normal(mean: np.ndarray, std: np.ndarray, pf: float = 1e-3) -> np.ndarray:
+    """``chi_SLS = mu + z sigma``, ``z = Phi^-1(1 - pf)`` (3.0902 for pf = 1e-3)."""
+    return np.asarray(mean) + scipy.stats.norm.isf(pf) * np.asarray(std)
+
+
+def chi_sls_lognormal(mean: np.ndarray, std: np.ndarray, pf: float = 1e-3) -> np.ndarray:
+    """Log-normal quantile from mean and std: ``exp(m + s z)``.
+
+    ``m = ln(mu / sqrt(1 + sigma^2/mu^2))``, ``s^2 = ln(1 + sigma^2/mu^2)``.
+    """
+    mean, std = np.asarray(mean, float), np.asarray(std, float)
+    cv2 = (std / mean) ** 2
+    m = np.log(mean / np.sqrt(1 + cv2))
+    s = np.sqrt(np.log(1 + cv2))
+    return np.exp(m + s * scipy.stats.norm.isf(pf))
+
+
+def design_values(stats: xr.Dataset, pf: float = 1e-3) -> xr.Dataset:
+    """chi_SLS per speed: deflection from the normal model, acceleration from the log-normal."""
+    return xr.Dataset({
+        "chi_sls_deflection": (stats["mean_amplification_deflection"].dims,
+                               chi_sls_normal(stats["mean_amplification_deflection"].values,
+                                              stats["std_amplification_deflection"].values, pf),
+                               {"units": "1", "pf": pf, "model": "normal"}),
+        "chi_sls_acceleration": (stats["mean_amplification_acceleration"].dims,
+                                 chi_sls_lognormal(stats["mean_amplification_acceleration"].values,
+                                                   stats["std_amplification_acceleration"].values, pf),
+                                 {"units": "1", "pf": pf, "model": "lognormal"}),
+    }, coords={"speed": stats["speed"]})
+
+
+# --------------------------------------------------------------------------------------
+# Everything a run reports
+
+
+def analyse(ds: xr.Dataset, pf: float = 1e-3, resamples: int = 5000, seed: int = 0,
+            limits: Sequence[float] = SLOPE_LIMITS, with_bootstrap: bool = True) -> xr.Dataset:
+    """Statistics, amplification factors, design values and bootstrap sample sizes.
+
+    Returns one Dataset (dimension ``speed``, and ``slope_limit`` for the
+    required sample sizes) to merge into the results.
+    """
+    stats = response_statistics(ds)
+    out = xr.merge([stats, design_values(stats, pf)])
+    if with_bootstrap and ds.sizes["profile"] >= 4:
+        for q, _ in QUANTITIES:
+            bs = bootstrap(ds[f"peak_{q}"], resamples=resamples, seed=seed)
+            cv = convergence(bs, limits)
+            out[f"required_profiles_mean_{q}"] = cv["required_means"]
+            out[f"required_profiles_std_{q}"] = cv["required_stds"]
+    return out
+
+
+def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -> dict:
+    """The headline numbers of a run as a JSON-ready dict (maxima over speed).
+
+    ``peak_acceleration_limit_exceeded`` is true when, at some speed, the design
+    acceleration ``reference x chi_SLS,acc`` (exceedance probability pf) exceeds
+    ``acceleration_limit``; ``limit_exceeded_speeds`` lists those speeds.
+    """
+    from .eurocode import eurocode_check
+
+    speeds = ds["speed"].values
+
+    def at_max(name: str) -> tuple[float, float]:
+        vals = ds[name].values
+        if not np.isfinite(vals).any():
+            return float("nan"), float("nan")
+        k = int(np.nanargmax(vals))
+        return float(vals[k]), float(speeds[k])
+
+    out: dict = {"profiles": int(ds.sizes["profile"]), "speeds": [float(speeds.min()),
+                                                                   float(speeds.max())]}
+    for key in ("mean_amplification_deflection", "mean_amplification_acceleration",
+                "std_amplification_deflection", "std_amplification_acceleration",
+                "chi_sls_deflection", "chi_sls_acceleration",
+                "mean_deflection", "mean_acceleration",
+                "reference_deflection", "reference_acceleration"):
+        if key in ds:
+            value, speed = at_max(key)
+            name = key if key.startswith("chi_sls") else f"max_{key}"
+            out[name] = value
+            out[f"{name}_speed"] = speed
+    span, freq = float(ds.attrs["span"]), float(ds.attrs["frequency"])
+    ec = eurocode_check(span, freq, float(speeds.max()))
+    out["chi_ec"] = ec.chi_ec
+    out["chi_ec_careful_maintenance"] = ec.chi_ec_careful
+    out["eurocode"] = ec.to_dict()
+    req = {}
+    for k, lim in enumerate(ds["slope_limit"].values if "slope_limit" in ds.coords else []):
+        worst = 0
+        for q, _ in QUANTITIES:
+            for stat in ("mean", "std"):
+                name = f"required_profiles_{stat}_{q}"
+                if name in ds:
+                    worst = max(worst, int(ds[name].isel(slope_limit=k).max()))
+        req[f"{100 * lim:g}%"] = worst
+    out["required_profiles"] = req
+    if "chi_sls_acceleration" in ds:
+        design = ds["reference_acceleration"].values * ds["chi_sls_acceleration"].values
+        over = speeds[design > acceleration_limit]
+        out["design_acceleration_max"] = float(np.nanmax(design))
+        out["peak_acceleration_limit"] = acceleration_limit
+        out["peak_acceleration_limit_exceeded"] = bool(over.size)
+        out["limit_exceeded_speeds"] = [float(v) for v in over]
+    out["max_peak_acceleration_any_profile"] = float(ds["peak_acceleration"].max())
+    out["pf"] = pf
+    return out
+
+
+def statistics_table(ds: xr.Dataset) -> list[dict]:
+    """One row per speed for ``statistics.csv``."""
+    cols = ["reference_deflection", "mean_deflection", "std_deflection", "q95_deflection",
+            "mean_amplification_deflection", "std_amplification_deflection",
+            "q95_amplification_deflection", "chi_sls_deflection",
+            "reference_acceleration", "mean_acceleration", "std_acceleration", "q95_acceleration",
+            "mean_amplification_acceleration", "std_amplification_acceleration",
+            "q95_amplification_acceleration", "chi_sls_acceleration"]
+    rows = []
+    for k, v in enumerate(ds["speed"].values):
+        row = {"speed": float(v)}
+        for c in cols:
+            if c in ds:
+                row[c] = float(ds[c].values[k])
+        rows.append(row)
+    return rows

@@ -1,0 +1,110 @@
+"""Statistics with known answers (issue 3)."""
+
+import numpy as np
+import pytest
+import scipy.stats
+import xarray as xr
+
+from railbridge.statistics import (
+    SLOPE_LIMITS,
+    bootstrap,
+    chi_sls_lognormal,
+    chi_sls_normal,
+    chi_square_test,
+    convergence,
+    fit_convergence,
+    fit_distributions,
+    relative_slope,
+    required_sample_size,
+)
+
+
+def _peaks(x: np.ndarray) -> xr.DataArray:
+    return xr.DataArray(x, dims=("speed", "profile"),
+                        coords={"speed": np.arange(x.shape[0], dtype=float) + 10.0})
+
+
+def test_paper_worked_example_required_sizes():
+    # Paper §3.2: a = 0.483, b = -0.486, c = -0.002 -> 178 / 112 / 60 / 38 (0.5/1/2.5/5 %).
+    assert [required_sample_size(-0.486, s) for s in SLOPE_LIMITS] == [178, 112, 60, 38]
+    assert relative_slope(5, -0.486) == pytest.approx(1.0)
+    assert relative_slope(112, -0.486) < 0.01 < relative_slope(110, -0.486)
+
+
+def test_bootstrap_spread_of_means_is_sigma_over_sqrt_n():
+    rng = np.random.default_rng(3)
+    sigma = 0.3
+    x = _peaks(rng.normal(2.0, sigma, (3, 1000)))
+    bs = bootstrap(x, sizes=[2, 10, 50, 200, 1000], resamples=4000, seed=1)
+    emp = x.std("profile", ddof=0).values  # the bootstrap resamples the empirical distribution
+    expected = emp[None, :] / np.sqrt(bs["size"].values)[:, None]
+    # 4000 resamples: the std estimate scatters by 1/sqrt(2 K) ~ 1.1 %; allow 5 %.
+    np.testing.assert_allclose(bs.std_of_means.values, expected, rtol=0.05)
+    np.testing.assert_allclose(bs.mean_of_means.values[-1], x.mean("profile").values, rtol=1e-3)
+    # The mean of the resampled stds tends to the sample std for large Nl.
+    np.testing.assert_allclose(bs.mean_of_stds.values[-1], emp, rtol=0.01)
+
+
+def test_bootstrap_reproducible_and_paths_agree():
+    rng = np.random.default_rng(5)
+    x = _peaks(rng.lognormal(0.0, 0.2, (2, 400)))
+    a = bootstrap(x, sizes=[20, 300], resamples=500, seed=7)
+    b = bootstrap(x, sizes=[20, 300], resamples=500, seed=7)
+    xr.testing.assert_identical(a, b)
+    # Nl = 20 takes the gather path, 300 the count-vector path: both are plain bootstraps.
+    c = bootstrap(x, sizes=[300], resamples=500, seed=7)
+    np.testing.assert_array_equal(c.std_of_means.values[0], a.std_of_means.values[1])
+
+
+def test_convergence_fit_recovers_power_law():
+    n = np.arange(2, 400, 2, dtype=float)
+    a, b, c = fit_convergence(n, 0.483 * n**-0.486 - 0.002)
+    assert (a, b, c) == pytest.approx((0.483, -0.486, -0.002), rel=1e-4, abs=1e-6)
+    # On real bootstrap spreads of normal samples b is close to -1/2.
+    rng = np.random.default_rng(9)
+    bs = bootstrap(_peaks(rng.normal(1.0, 0.1, (1, 600))), resamples=2000, seed=2)
+    cv = convergence(bs)
+    assert float(cv.b_means[0]) == pytest.approx(-0.5, abs=0.06)
+    req = cv.required_means.isel(speed=0).values
+    assert list(req) == sorted(req, reverse=True)
+
+
+def test_fits_recover_known_parameters():
+    rng = np.random.default_rng(11)
+    normal = rng.normal(5.0, 0.5, (1, 2000))
+    logn = rng.lognormal(np.log(2.0), 0.3, (1, 2000))
+    gev = scipy.stats.genextreme.rvs(-0.1, loc=1.0, scale=0.2, size=(1, 2000), random_state=rng)
+    fn = fit_distributions(_peaks(normal))
+    assert fn.params.sel(distribution="normal").values[0, :2] == pytest.approx([5.0, 0.5], rel=0.03)
+    fl = fit_distributions(_peaks(logn))
+    s, loc, scale = fl.params.sel(distribution="lognormal").values[0]
+    assert (s, loc, scale) == pytest.approx((0.3, 0.0, 2.0), rel=0.05, abs=1e-12)
+    fg = fit_distributions(_peaks(gev))
+    assert fg.params.sel(distribution="gev").values[0] == pytest.approx([-0.1, 1.0, 0.2], abs=0.04)
+    # The true model passes the chi-square test; a clearly wrong one (normal for a
+    # strongly skewed sample) fails.
+    assert bool(fl.accepted.sel(distribution="lognormal")[0])
+    skewed = _peaks(rng.lognormal(0.0, 1.0, (1, 2000)))
+    assert not bool(fit_distributions(skewed).accepted.sel(distribution="normal")[0])
+
+
+def test_chi_square_p_values_uniform_under_the_null():
+    # Under a correct model the p-values are ~uniform: about 5 % fall below 0.05.
+    rng = np.random.default_rng(13)
+    p = [chi_square_test(rng.normal(0, 1, 150), scipy.stats.norm, (0.0, 1.0), 0)[1]
+         for _ in range(400)]
+    assert 0.02 < np.mean(np.array(p) < 0.05) < 0.09
+
+
+def test_chi_sls_hand_values():
+    # FACTS §4: normal mu + 3.0902 sigma; log-normal exp(m + 3.0902 s).
+    assert chi_sls_normal(1.02, 0.05) == pytest.approx(1.02 + 3.0902 * 0.05, abs=1e-4)
+    mu, sd = 2.0, 0.6
+    s2 = np.log(1 + (sd / mu) ** 2)
+    m = np.log(mu / np.sqrt(1 + (sd / mu) ** 2))
+    assert chi_sls_lognormal(mu, sd) == pytest.approx(np.exp(m + np.sqrt(s2) * 3.0902), rel=1e-4)
+    # Hand value: cv = 0.3, s = 0.29356, m = 0.65006 -> exp(0.65006 + 0.90716) = 4.7457
+    assert chi_sls_lognormal(2.0, 0.6) == pytest.approx(4.7457, rel=1e-4)
+    # The log-normal quantile agrees with scipy's for the matched distribution.
+    dist = scipy.stats.lognorm(np.sqrt(s2), scale=np.exp(m))
+    assert chi_sls_lognormal(mu, sd) == pytest.approx(dist.isf(1e-3), rel=1e-9)
