@@ -123,3 +123,24 @@ def test_bad_train_file_one_line_error(tmp_path, text, needle):
 def test_unknown_builtin_train():
     with pytest.raises(InputError, match="unknown train"):
         get_train("railjett")
+
+
+def test_moving_force_axles_sorted_with_loads(case_bridge):
+    from railbridge.simulate import simulate
+    from railbridge.trains import Train
+    from railbridge.vehicles import MovingForce
+
+    a = MovingForce(8.0, (7.0, 1.0), (1e5, 2e5))
+    assert a.axles == (1.0, 7.0) and a.loads == (2e5, 1e5)
+    b = MovingForce(8.0, (1.0, 7.0), (2e5, 1e5))
+    da = simulate(case_bridge, Train("a", (a,)), [40.0], None)
+    db = simulate(case_bridge, Train("b", (b,)), [40.0], None)
+    assert float(da.reference_peak_acceleration[0]) == float(db.reference_peak_acceleration[0])
+
+
+def test_modal_damping_ratios():
+    # A single sprung mass: zeta = c / (2 sqrt(k m)) exactly.
+    from railbridge.vehicles import SprungMass
+    (name, f, z), = natural_frequencies(SprungMass(5.0, 2.5, 1000.0, 4e5, 2000.0))
+    assert f == pytest.approx(np.sqrt(4e5 / 1000) / (2 * np.pi))
+    assert z == pytest.approx(2000.0 / (2 * np.sqrt(4e5 * 1000)))

@@ -45,7 +45,7 @@ Profiles = HarmonicProfiles | TabulatedProfile | None
 def _grid_step(profiles: Profiles, shortest_wavelength: float | None) -> float:
     if isinstance(profiles, HarmonicProfiles):
         lam = 2 * math.pi / float(profiles.omega.max())
-        return lam / 64.0  # linear interpolation error (pi/64)^2/8 = 0.03 % of r''
+        return lam / 64.0  # linear interpolation error (Omega h)^2 / 8 = 0.12 % of r''
     if isinstance(profiles, TabulatedProfile):
         return float(min(0.01, np.diff(profiles.x).min() / 2))
     return 0.25

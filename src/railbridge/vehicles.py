@@ -172,6 +172,10 @@ class MovingForce:
         _check_positive(self, ("length",))
         if len(self.axles) != len(self.loads) or not self.axles:
             raise ValueError("moving-force: axles and loads need the same, non-zero length")
+        # The solver relies on axles listed front to rear; sort loads along with them.
+        order = sorted(range(len(self.axles)), key=lambda k: self.axles[k])
+        object.__setattr__(self, "axles", tuple(float(self.axles[k]) for k in order))
+        object.__setattr__(self, "loads", tuple(float(self.loads[k]) for k in order))
 
     def matrices(self) -> VehicleMatrices:
         n = len(self.axles)
@@ -332,24 +336,22 @@ def natural_frequencies(vehicle: Vehicle) -> list[tuple[str, float, float]]:
     -------
     list of (name, frequency [Hz], damping ratio [-])
         One entry per internal DOF, sorted by frequency. The name is the DOF that
-        dominates the mode's kinetic energy. The frequency is the undamped one;
-        the damping ratio comes from the complex eigenvalues of the damped system.
+        dominates the mode's kinetic energy (for the nearly identical front and
+        rear bogie modes the split is about even, so the label is arbitrary). The
+        frequency is the undamped one; the damping ratio is the modal one,
+        ``phi^T C00 phi / (2 omega)`` with mass-normalised mode shapes.
     """
     mats = vehicle.matrices()
     n = mats.n_internal
     if n == 0:
         return []
-    w2, modes = scipy.linalg.eigh(mats.k00, mats.m00)
-    # Damped eigenvalues, paired to undamped modes by frequency order.
-    a = np.block([[np.zeros((n, n)), np.eye(n)],
-                  [-np.linalg.solve(mats.m00, mats.k00), -np.linalg.solve(mats.m00, mats.c00)]])
-    lam = np.linalg.eigvals(a)
-    osc = lam[lam.imag > 1e-12]
-    osc = osc[np.argsort(np.abs(osc))]
+    w2, modes = scipy.linalg.eigh(mats.k00, mats.m00)  # mass-normalised modes
     out = []
     for j in range(n):
         energy = modes[:, j] ** 2 * np.diag(mats.m00)
         name = mats.dof_names[int(np.argmax(energy))] if mats.dof_names else f"mode {j + 1}"
-        zeta = float(-osc[j].real / abs(osc[j])) if j < len(osc) else 1.0
-        out.append((name, float(np.sqrt(w2[j]) / (2 * math.pi)), zeta))
+        omega = float(np.sqrt(w2[j]))
+        # Modal damping ratio: the diagonal of the modal damping matrix.
+        zeta = float(modes[:, j] @ mats.c00 @ modes[:, j] / (2.0 * omega))
+        out.append((name, omega / (2 * math.pi), zeta))
     return out
