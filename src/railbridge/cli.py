@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -24,7 +25,10 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Train–bridge interaction with random rail irregularities.")
 trains_app = typer.Typer(help="List the built-in trains, or show one.", invoke_without_command=True)
 app.add_typer(trains_app, name="trains")
-console = Console()
+study_app = typer.Typer(help="Parametric studies: plan, run (Dask), status, verify, figures.",
+                        no_args_is_help=True)
+app.add_typer(study_app, name="study")
+console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
 
@@ -431,6 +435,113 @@ def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or
         for n, f, z in freqs:
             ft.add_row(n, f"{f:.3f}", f"{z:.3f}")
         console.print(ft)
+
+
+def _load_study(study: str):
+    from .config import load_study
+
+    try:
+        return load_study(study)
+    except InputError as exc:
+        _fail(str(exc))
+
+
+@study_app.command("plan")
+def study_plan(
+    study: Annotated[str, typer.Argument(help="Preset (paper, convergence, quick) or TOML file.")],
+    workers: Annotated[int | None, typer.Option(min=1, help="Workers to project for.")] = None,
+) -> None:
+    """Number of analyses and projected wall time on this machine (short calibration)."""
+    from .study import format_seconds, plan
+
+    spec = _load_study(study)
+    console.print(f"study {spec.name}: {spec.description}")
+    console.print("calibrating ...")
+    p = plan(spec, workers=workers)
+    table = Table(title=f"plan for {spec.name} on {p['workers']} worker(s)")
+    table.add_column("span [m]")
+    table.add_column("projected wall time")
+    for span, sec in p["seconds_by_span"].items():
+        table.add_row(span, format_seconds(sec))
+    console.print(table)
+    console.print(f"{p['systems']} systems x {p['profiles']} profiles x {p['speeds']} speeds = "
+                  f"{p['analyses']:.4g} analyses, {p['time_steps']:.4g} time steps; measured "
+                  f"{p['steps_per_second_one_core']:.4g} steps/s per core (all profiles of a system)")
+    console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
+
+
+@study_app.command("run")
+def study_run(
+    study: Annotated[str, typer.Argument(help="Preset (paper, convergence, quick) or TOML file.")],
+    store: Annotated[Path, typer.Option("--store", help="Zarr store to create or resume.")],
+    workers: Annotated[int | None, typer.Option(min=1, help="LocalCluster workers "
+                                                "(default: all cores).")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Address of a running Dask scheduler.")
+                         ] = None,
+    task_systems: Annotated[int | None, typer.Option(min=1, help="Systems per task.")] = None,
+) -> None:
+    """Run a study (create or resume its store) on a Dask cluster."""
+    from .study import StoreLockedError, format_seconds, run_study
+
+    spec = _load_study(study)
+    console.print(f"study {spec.name}: {spec.n_systems} systems x {spec.profiles} profiles x "
+                  f"{len(spec.speeds)} speeds -> {store}")
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total} systems"), TimeElapsedColumn(),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("running", total=spec.n_systems)
+        try:
+            stats = run_study(spec, store, workers=workers, scheduler=scheduler,
+                              task_systems=task_systems,
+                              progress=lambda d, t: bar.update(task, completed=d, total=t))
+        except (ValueError, StoreLockedError, OSError) as exc:
+            _fail(str(exc).splitlines()[0])
+            return
+    console.print(f"done: {stats['systems']} systems ({stats['already_done']} were already done), "
+                  f"{stats['tasks']} tasks in {format_seconds(stats['seconds'])}")
+
+
+@study_app.command("status")
+def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]) -> None:
+    """Done / remaining / failed systems and an ETA."""
+    from .study import format_seconds, study_status
+
+    if not store.exists():
+        _fail(f"{store}: no such store")
+    try:
+        st = study_status(store)
+    except (ValueError, KeyError, OSError) as exc:
+        _fail(f"{store}: not a railbridge study store ({exc})")
+        return
+    state = "complete" if st["complete"] else "incomplete"
+    console.print(f"{store}: {st['done']} done, {st['remaining']} remaining, "
+                  f"{st['failed']} failed of {st['total']} systems ({state})")
+    if st["remaining"] and st["done"]:
+        console.print(f"ETA: {format_seconds(st['eta_seconds_one_worker'])} on one worker, "
+                      f"{format_seconds(st['eta_seconds_one_worker'] / (os.cpu_count() or 1))} "
+                      f"on {os.cpu_count()} (measured {st['mean_seconds_per_system']:.1f} s per "
+                      f"system)")
+
+
+@study_app.command("figures")
+def study_figures_cmd(
+    store: Annotated[Path, typer.Argument(help="Study store.")],
+    outdir: Annotated[Path | None, typer.Option("-o", "--outdir", help="Figure folder "
+                                                "(default: STORE_figures).")] = None,
+) -> None:
+    """Draw the paper's study figures (Figs. 8-18) from a store."""
+    import xarray as xr
+
+    from .plots import study_figures
+
+    if not store.exists():
+        _fail(f"{store}: no such store")
+    ds = xr.open_zarr(store, consolidated=False).load()
+    if not int(ds["done"].sum()):
+        _fail(f"{store}: no system is done yet")
+    out = outdir or store.with_name(store.name.removesuffix(".zarr") + "_figures")
+    written = study_figures(ds, out)
+    console.print(f"wrote {len(written)} files to {out}")
 
 
 @app.command()

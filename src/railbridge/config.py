@@ -238,3 +238,159 @@ def _kwargs(cfg: RunConfig) -> dict:
     return dict(model=cfg.train.model, time_step=an.time_step,
                 steps_per_period=an.steps_per_period, approach=an.approach,
                 free_vibration=an.free_vibration, points=an.points)
+
+
+# --------------------------------------------------------------------------------------
+# Study files (railbridge study run STUDY.toml)
+
+
+class GridConfig(_Strict):
+    """``[grid]`` of a study: spans [m], frequencies, masses, damping laws, qualities."""
+
+    spans: list[Pos] | tuple[Pos, Pos, Pos] | None = None
+    frequencies: Annotated[int, Field(ge=1, le=1000)] | list[Pos] | None = None
+    masses: Annotated[int, Field(ge=1, le=1000)] | None = None
+    mass_per_length_min: tuple[float, float] | None = None
+    mass_per_length_max: tuple[float, float] | None = None
+    damping: list[Literal["steel", "prestressed", "reinforced"]] | None = Field(None, min_length=1)
+    additional_damping: bool | None = None
+    qualities: list[Annotated[float, Field(ge=0, le=1)]] | None = Field(None, min_length=1)
+
+    @field_validator("spans", mode="before")
+    @classmethod
+    def _range(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            try:
+                start, stop, step = float(v["start"]), float(v["stop"]), float(v["step"])
+            except (KeyError, TypeError, ValueError):
+                raise ValueError("spans as a table needs numeric start, stop, step [m]") from None
+            if step <= 0 or stop < start:
+                raise ValueError("spans: need step > 0 and stop >= start [m]")
+            n = int(round((stop - start) / step)) + 1
+            return [start + k * step for k in range(n)]
+        return v
+
+
+class StudyAnalysisConfig(_Strict):
+    """``[analysis]`` of a study."""
+
+    speeds: tuple[Pos, Pos, Pos] | list[Pos] | None = None
+    profiles: Annotated[int, Field(ge=2, le=1_000_000)] | None = None
+    seed: Annotated[int, Field(ge=0)] | None = None
+    modes: Annotated[int, Field(ge=1, le=50)] | None = None
+    steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
+    approach: NonNeg | None = None
+    free_vibration: NonNeg | None = None
+    points: Annotated[int, Field(ge=2, le=10001)] | None = None
+
+    @field_validator("speeds", mode="before")
+    @classmethod
+    def _speeds(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
+            return tuple(v)
+        return v
+
+
+class StudyConfig(_Strict):
+    """A study file. ``preset`` picks a built-in study to start from; every other key overrides."""
+
+    name: str | None = None
+    description: str | None = None
+    preset: Literal["paper", "convergence", "quick"] | None = None
+    grid: GridConfig = GridConfig()
+    train: TrainConfig = TrainConfig(name=None)
+    irregularity: IrregularityConfig = IrregularityConfig()
+    analysis: StudyAnalysisConfig = StudyAnalysisConfig()
+    statistics: StatisticsConfig | None = None
+    execution: dict[str, int | bool] = {}
+
+    def to_spec(self):
+        """The :class:`railbridge.study.StudySpec` this file defines."""
+        import dataclasses
+
+        from .study import StudySpec, preset
+
+        base = preset(self.preset) if self.preset else StudySpec(name=self.name or "study",
+                                                                 spans=(30.0,))
+        upd: dict[str, Any] = {}
+        if self.name:
+            upd["name"] = self.name
+        if self.description:
+            upd["description"] = self.description
+        g = self.grid
+        if g.spans is not None:
+            upd["spans"] = tuple(float(x) for x in g.spans)
+        if isinstance(g.frequencies, int):
+            upd["n_frequencies"], upd["frequencies"] = g.frequencies, None
+        elif g.frequencies is not None:
+            upd["frequencies"] = tuple(float(x) for x in g.frequencies)
+        if g.masses is not None:
+            upd["n_masses"] = g.masses
+        if g.mass_per_length_min is not None:
+            upd["mass_min"] = tuple(g.mass_per_length_min)
+        if g.mass_per_length_max is not None:
+            upd["mass_max"] = tuple(g.mass_per_length_max)
+        if g.damping is not None:
+            upd["damping"] = tuple(g.damping)
+        if g.additional_damping is not None:
+            upd["additional_damping"] = g.additional_damping
+        if g.qualities is not None:
+            upd["qualities"] = tuple(float(q) for q in g.qualities)
+        if self.train.file is not None:
+            raise InputError("train.file: studies use built-in trains (train.name)")
+        if self.train.name is not None:
+            from .trains import get_train
+
+            get_train(self.train.name)  # validates the name
+            upd["train"] = self.train.name
+        upd["model"] = self.train.model
+        irr = self.irregularity
+        if irr.psd != "german" or irr.profile_file is not None:
+            raise InputError("irregularity: studies use the German PSD with qualities from [grid]")
+        if "harmonics" in irr.model_fields_set:
+            upd["harmonics"] = irr.harmonics
+        if irr.wavelengths is not None:
+            upd["wavelengths"] = tuple(irr.wavelengths)
+        an = self.analysis
+        if an.speeds is not None:
+            upd["speeds"] = tuple(AnalysisConfig(speeds=an.speeds).speed_values())
+        for key in ("profiles", "seed", "modes", "steps_per_period", "approach",
+                    "free_vibration", "points"):
+            if getattr(an, key) is not None:
+                upd[key] = getattr(an, key)
+        if self.statistics is not None:
+            upd["resamples"] = self.statistics.resamples
+            upd["pf"] = self.statistics.pf
+        for key, val in self.execution.items():
+            if key not in ("task_systems", "store_peaks"):
+                raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
+            upd[key] = val
+        spec = dataclasses.replace(base, **upd)
+        if spec.n_masses > 1 and spec.mass_min[0] + spec.mass_min[1] * min(spec.spans) <= 0:
+            raise InputError("grid.mass_per_length_min: gives a non-positive mass [kg/m]")
+        return spec
+
+
+_STUDY_KEYS = model_keys(StudyConfig, GridConfig, StudyAnalysisConfig, TrainConfig,
+                         IrregularityConfig, StatisticsConfig)
+
+
+def load_study(name_or_path: str | Path):
+    """A study preset by name, or a study TOML file, as a StudySpec."""
+    from .study import PRESETS, preset
+
+    text = str(name_or_path)
+    if text in PRESETS:
+        return preset(text)
+    path = Path(text)
+    if not path.is_file():
+        raise InputError(f"{text}: neither a study preset ({', '.join(PRESETS)}) nor a file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: malformed TOML: {exc}") from None
+    try:
+        cfg = StudyConfig.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(format_validation_error(exc, str(path), _STUDY_KEYS)) from None
+    return cfg.to_spec()

@@ -193,3 +193,147 @@ def plot_fit_histograms(ds: xr.Dataset, fits: dict, speeds: list[float], path: s
             ax.legend(loc="upper right")
         np.atleast_1d(axes)[0].set_ylabel("density")
         return save(fig, path)
+
+
+# --------------------------------------------------------------------------------------
+# Study figures (paper §3.3-§4)
+
+
+def _grid_axes(ds: xr.Dataset):
+    spans = ds.span.values
+    nf = ds.sizes["frequency"]
+    return spans, nf
+
+
+def _heat(ax, spans, fvals, z, label, fig, cmap="viridis"):
+    # x: span, y: frequency value (differs by span): draw cells per span column.
+    nf = fvals.shape[1]
+    dl = np.diff(spans).min() if spans.size > 1 else 5.0
+    vmin, vmax = np.nanmin(z), np.nanmax(z)
+    norm = matplotlib.colors.Normalize(vmin, vmax if vmax > vmin else vmin + 1e-9)
+    cm = plt.get_cmap(cmap)
+    for i, L in enumerate(spans):
+        f = fvals[i]
+        df = (f[1] - f[0]) if nf > 1 else 1.0
+        for j in range(nf):
+            ax.add_patch(matplotlib.patches.Rectangle((L - dl / 2, f[j] - df / 2), dl, df,
+                                                      color=cm(norm(z[i, j]))))
+            ax.text(L, f[j], f"{z[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                    color="white" if norm(z[i, j]) < 0.6 else "black")
+    ax.set_xlim(spans.min() - dl / 2, spans.max() + dl / 2)
+    ax.set_ylim(np.nanmin(fvals) - 1, np.nanmax(fvals) + 1)
+    ax.set_xlabel("span L [m]")
+    ax.set_ylabel("first frequency f1 [Hz]")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
+    fig.colorbar(sm, ax=ax, label=label)
+
+
+def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
+    """All study figures of the paper's §3.3-§4 that the store supports."""
+    from .eurocode import chi_ec
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    done = ds["done"].values.astype(bool)
+    ds = ds.where(xr.DataArray(done, dims=ds["done"].dims))
+    spans = ds.span.values
+    fvals = ds.frequency_value.values
+    other = ("mass", "damping", "quality", "speed")
+    with style():
+        # Figs. 12 and 14: maximum mean / std amplification over (L, f)
+        for stat, fig_no in (("mean", 12), ("std", 14)):
+            fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))
+            for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
+                z = ds[f"{stat}_amplification_{q}"].max(other).values
+                _heat(ax, spans, fvals, z, f"max {stat} χ ({q}) [-]", fig)
+                ax.set_title(f"{stat} amplification, {q} (max over mass, damping, quality, speed)")
+            written += save(fig, outdir / f"fig{fig_no}_{stat}_amplification")
+        # Figs. 13 and 16: chi_SLS maps for damping x quality
+        for q, fig_no in (("deflection", 13), ("acceleration", 16)):
+            nd, nq = ds.sizes["damping"], ds.sizes["quality"]
+            fig, axes = plt.subplots(nd, nq, figsize=(3.8 * nq, 3.0 * nd), squeeze=False)
+            for a in range(nd):
+                for b in range(nq):
+                    z = ds[f"chi_sls_{q}"].isel(damping=a, quality=b).max(("mass", "speed")).values
+                    _heat(axes[a, b], spans, fvals, z, "χ_SLS [-]", fig)
+                    axes[a, b].set_title(f"{ds.damping.values[a]}, a = {ds.quality.values[b]:g}")
+            fig.suptitle(f"χ_SLS for {q} (max over mass and speed)")
+            written += save(fig, outdir / f"fig{fig_no}_chi_sls_{q}")
+        # Fig. 15: chi_SLS for acceleration vs span for three upper speed limits
+        fig, ax = plt.subplots(figsize=(7.0, 4.0))
+        vmax = float(ds.speed.max())
+        for lim in sorted({min(56.0, vmax), min(84.0, vmax), vmax}):
+            sub = ds["chi_sls_acceleration"].where(ds.speed <= lim)
+            z = sub.max(("frequency", "mass", "damping", "quality", "speed")).values
+            ax.plot(spans, z, "o-", label=f"v ≤ {lim:g} m/s")
+        ax.set_xlabel("span L [m]")
+        ax.set_ylabel("max χ_SLS, acceleration [-]")
+        ax.legend()
+        written += save(fig, outdir / "fig15_chi_sls_acceleration_speed_limits")
+        # Figs. 17 and 18: chi_SLS vs chi_EC
+        ec = np.array([[float(chi_ec(float(L), float(f), vmax)) for f in fvals[i]]
+                       for i, L in enumerate(spans)])
+        fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.2))
+        for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
+            z = ds[f"chi_sls_{q}"].max(("speed",)).values  # (span, f, mass, damping, quality)
+            x = np.broadcast_to(ec[:, :, None, None, None], z.shape)
+            ax.scatter(x.ravel(), z.ravel(), s=6, alpha=0.6, c=np.broadcast_to(
+                spans[:, None, None, None, None], z.shape).ravel(), cmap="viridis")
+            lo = np.nanmin([np.nanmin(x), np.nanmin(z)])
+            hi = np.nanmax([np.nanmax(x), np.nanmax(z)])
+            ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="χ_SLS = χ_EC")
+            ax.set_xlabel("χ_EC = 1 + φ [-]")
+            ax.set_ylabel(f"χ_SLS, {q} [-]")
+            ax.legend(loc="upper left")
+        written += save(fig, outdir / "fig17_chi_sls_vs_chi_ec")
+        fig, axes = plt.subplots(1, ds.sizes["frequency"], figsize=(3.2 * ds.sizes["frequency"], 3.4),
+                                 squeeze=False, sharey=True)
+        z = ds["chi_sls_acceleration"].max(("mass", "damping", "quality", "speed")).values
+        zw = ds["chi_sls_deflection"].max(("mass", "damping", "quality", "speed")).values
+        for j, ax in enumerate(axes[0]):
+            ax.plot(spans, z[:, j], "o-", label="χ_SLS acc")
+            ax.plot(spans, zw[:, j], "s-", label="χ_SLS defl")
+            ax.plot(spans, ec[:, j], "k--", label="1 + φ")
+            ax.set_title(f"frequency line f({j + 1})")
+            ax.set_xlabel("span L [m]")
+        axes[0, 0].set_ylabel("amplification [-]")
+        axes[0, 0].legend()
+        written += save(fig, outdir / "fig18_chi_per_frequency_line")
+        # Figs. 8-9: required sample size vs speed per slope criterion
+        fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8), sharey=True)
+        for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
+            for k, lim in enumerate(ds.slope_limit.values):
+                req = np.maximum(ds[f"required_profiles_mean_{q}"].isel(slope_limit=k),
+                                 ds[f"required_profiles_std_{q}"].isel(slope_limit=k))
+                ax.plot(ds.speed.values, req.max(("span", "frequency", "mass", "damping",
+                                                  "quality")).values, label=f"s_r < {100 * lim:g} %")
+            ax.set_xlabel("train speed v [m/s]")
+            ax.set_title(f"peak {q}")
+        axes[0].set_ylabel("required profiles (max over systems)")
+        axes[0].legend()
+        written += save(fig, outdir / "fig08_09_required_profiles")
+        # Fig. 10: 95 % confidence bounds vs resample size, at the system and speed with
+        # the largest mean peak acceleration
+        if "peak_acceleration" in ds:
+            from .statistics import bootstrap
+
+            m = ds["mean_acceleration"]
+            flat = int(np.nanargmax(m.values))
+            idx = np.unravel_index(flat, m.shape)
+            sel = dict(zip(m.dims, idx, strict=True))
+            fig, ax = plt.subplots(figsize=(7.0, 3.8))
+            for q in ("deflection", "acceleration"):
+                x = ds[f"peak_{q}"].isel({k: v for k, v in sel.items()})
+                bs = bootstrap(x.expand_dims("speed"), resamples=2000, seed=0)
+                ci = 100 * 1.96 * bs.std_of_means / bs.mean_of_means
+                ax.plot(bs["size"].values, ci.values[:, 0], label=f"mean peak {q}")
+            ax.set_xscale("log")
+            ax.set_xlabel("resample size N_l")
+            ax.set_ylabel("95 % bound ±1.96 σ_Nl [% of mean]")
+            L = float(ds.span[sel["span"]])
+            ax.set_title(f"L = {L:g} m, f index {sel['frequency']}, v = "
+                         f"{float(ds.speed[sel['speed']]):g} m/s")
+            ax.legend()
+            written += save(fig, outdir / "fig10_confidence_bounds")
+    return written

@@ -1,0 +1,642 @@
+"""Parametric studies: the bridge grid, Dask execution and a resumable Zarr store.
+
+A study is a grid of bridge-train systems (span x frequency x mass x damping x
+rail quality), each run over the same speeds with the same profiles. One store
+holds everything, with dimensions (span, frequency, mass, damping, quality,
+speed[, profile]); ``frequency`` and ``mass`` are indices whose values depend
+on the span (``frequency_value(span, frequency)`` [Hz], ``mass_value`` [kg]).
+
+Execution is a Dask distributed cluster (a LocalCluster by default). A task is
+a fixed group of systems; it computes them and writes its own region of the
+store, then sets the systems' ``done`` flags. A region is marked done only
+after its data are written, so a killed run leaves at worst regions without a
+flag, which a resumed run recomputes. Each profile's random stream depends on
+(study seed, quality, profile index) only: results do not depend on worker
+count, task order or task size, and every system sees the same profiles
+(common random numbers).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import __version__
+from .bridge import Bridge
+from .eurocode import additional_damping, damping_lower_limit, frequency_lower, frequency_upper
+from .irregularity import german_spectrum, harmonic_profiles
+from .simulate import simulate
+from .statistics import SLOPE_LIMITS, analyse
+from .system import auto_time_step, build_system
+from .trains import get_train
+
+__all__ = [
+    "StudySpec",
+    "System",
+    "PRESETS",
+    "preset",
+    "systems",
+    "create_store",
+    "run_system",
+    "run_study",
+    "study_status",
+    "plan",
+    "STORE_FORMAT",
+    "StoreLockedError",
+]
+
+class StoreLockedError(RuntimeError):
+    """Another live run is writing the store."""
+
+
+#: A lock whose heartbeat is older than this is stale even if its host is another machine [s].
+STALE_LOCK_SECONDS = 600.0
+HEARTBEAT_SECONDS = 30.0
+
+
+def _lock_path(path: Path) -> Path:
+    return path.with_name(path.name + ".lock")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def acquire_lock(path: Path) -> Path:
+    """Take the store's lock file, or raise StoreLockedError if a live run holds it.
+
+    Stale-lock rule: a lock is stale if it was written on this host by a process
+    that no longer exists, or if its heartbeat is older than STALE_LOCK_SECONDS.
+    """
+    import socket
+
+    lock = _lock_path(path)
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time(),
+          "heartbeat": time.time()}
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                other = json.loads(lock.read_text() or "{}")
+            except (OSError, ValueError):
+                other = {}
+            same_host = other.get("host") == me["host"]
+            dead = same_host and not _pid_alive(int(other.get("pid", -1)))
+            old = time.time() - float(other.get("heartbeat", 0)) > STALE_LOCK_SECONDS
+            if dead or old:
+                lock.unlink(missing_ok=True)
+                continue
+            raise StoreLockedError(
+                f"{path}: another run (pid {other.get('pid')} on {other.get('host')}) is writing "
+                f"this store; lock file {lock}") from None
+        with os.fdopen(fd, "w") as fh:
+            json.dump(me, fh)
+        return lock
+    raise StoreLockedError(f"{path}: cannot take the lock {lock}")
+
+
+def _heartbeat(lock: Path, stop) -> None:
+    while not stop.wait(HEARTBEAT_SECONDS):
+        try:
+            data = json.loads(lock.read_text())
+            data["heartbeat"] = time.time()
+            lock.write_text(json.dumps(data))
+        except (OSError, ValueError):
+            return
+
+
+#: Version of the store layout; a store of another format is refused.
+STORE_FORMAT = 1
+GRID_DIMS = ("span", "frequency", "mass", "damping", "quality")
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A study definition (see the README for the TOML form).
+
+    Masses: the paper's bridge catalogue (Doménech et al. 2014) is not available,
+    so the mass per length bounds are *assumptions*, linear in span:
+    ``mu_min(L) = a_min + b_min L`` and ``mu_max(L) = a_max + b_max L`` [kg/m],
+    by default 10 + 0.4 L and 20 + 0.6 L t/m (the case-study bridge, 31.6 t/m
+    at 30 m, lies inside [22, 38] t/m). ``n_masses`` values per span are evenly
+    spaced between the bounds; likewise ``n_frequencies`` between the EN 1991-2
+    lower and upper frequency limits, unless ``frequencies`` lists them
+    explicitly (the same for every span).
+    """
+
+    name: str
+    spans: tuple[float, ...]
+    n_frequencies: int = 5
+    frequencies: tuple[float, ...] | None = None
+    n_masses: int = 3
+    mass_min: tuple[float, float] = (10e3, 0.4e3)
+    mass_max: tuple[float, float] = (20e3, 0.6e3)
+    damping: tuple[str, ...] = ("steel", "prestressed", "reinforced")
+    additional_damping: bool = False
+    qualities: tuple[float, ...] = (0.0, 0.5, 1.0)
+    train: str = "railjet"
+    model: str = "interaction"
+    speeds: tuple[float, ...] = tuple(float(v) for v in range(10, 91))
+    profiles: int = 150
+    seed: int = 2019
+    harmonics: int = 1000
+    wavelengths: tuple[float, float] = (2.0, 100.0)
+    modes: int = 5
+    approach: float = 10.0
+    free_vibration: float = 1.0
+    points: int = 61
+    steps_per_period: int = 50
+    resamples: int = 2000
+    pf: float = 1e-3
+    task_systems: int = 1
+    store_peaks: bool = True
+    description: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        nf = len(self.frequencies) if self.frequencies else self.n_frequencies
+        return (len(self.spans), nf, self.n_masses, len(self.damping), len(self.qualities))
+
+    @property
+    def n_systems(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def n_analyses(self) -> int:
+        return self.n_systems * self.profiles * len(self.speeds)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> StudySpec:
+        data = json.loads(text)
+        for key in ("spans", "qualities", "damping", "speeds", "mass_min", "mass_max",
+                    "wavelengths"):
+            data[key] = tuple(data[key])
+        if data.get("frequencies") is not None:
+            data["frequencies"] = tuple(data["frequencies"])
+        return cls(**data)
+
+
+def frequency_values(spec: StudySpec, span: float) -> np.ndarray:
+    """First bending frequencies of one span [Hz]."""
+    if spec.frequencies:
+        return np.asarray(spec.frequencies, float)
+    lo, hi = float(frequency_lower(span)), float(frequency_upper(span))
+    return np.linspace(lo, hi, spec.n_frequencies) if spec.n_frequencies > 1 else np.array([lo])
+
+
+def mass_values(spec: StudySpec, span: float) -> np.ndarray:
+    """Total bridge masses of one span [kg]."""
+    lo = (spec.mass_min[0] + spec.mass_min[1] * span) * span
+    hi = (spec.mass_max[0] + spec.mass_max[1] * span) * span
+    return np.linspace(lo, hi, spec.n_masses) if spec.n_masses > 1 else np.array([0.5 * (lo + hi)])
+
+
+def damping_value(spec: StudySpec, span: float, law: str) -> float:
+    """Damping ratio of one law (Table 6.6, plus the L < 30 m allowance if enabled)."""
+    z = float(damping_lower_limit(span, law))
+    return z + (float(additional_damping(span)) if spec.additional_damping else 0.0)
+
+
+@dataclass(frozen=True)
+class System:
+    """One bridge-train system of the grid."""
+
+    index: tuple[int, int, int, int, int]
+    span: float
+    frequency: float
+    mass: float
+    damping: float
+    quality: float
+
+    def bridge(self, modes: int) -> Bridge:
+        return Bridge(self.span, self.mass, self.frequency, self.damping, modes)
+
+
+def systems(spec: StudySpec) -> list[System]:
+    """All systems in C order of (span, frequency, mass, damping, quality)."""
+    out = []
+    for i, span in enumerate(spec.spans):
+        fr, ms = frequency_values(spec, span), mass_values(spec, span)
+        for j, f in enumerate(fr):
+            for k, m in enumerate(ms):
+                for d, law in enumerate(spec.damping):
+                    z = damping_value(spec, span, law)
+                    for q, a in enumerate(spec.qualities):
+                        out.append(System((i, j, k, d, q), float(span), float(f), float(m), z,
+                                          float(a)))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Presets
+
+def _paper() -> StudySpec:
+    return StudySpec(
+        name="paper",
+        spans=tuple(10.0 + 2.5 * k for k in range(9)),
+        description="Paper §3.3/§4.1 main grid: 9 spans x 5 frequencies x 3 masses x 3 damping "
+                    "laws x 3 rail qualities = 1215 systems x 150 profiles x 81 speeds")
+
+
+def _convergence() -> StudySpec:
+    return StudySpec(
+        name="convergence", spans=(10.0, 20.0, 30.0), n_frequencies=3, profiles=1000,
+        description="Paper §3.3 convergence study: 3 spans x 3 frequencies x 3 masses x 3 damping "
+                    "laws x 3 qualities = 243 systems x 1000 profiles x 81 speeds")
+
+
+def _quick() -> StudySpec:
+    return StudySpec(
+        name="quick", spans=(15.0, 25.0), n_frequencies=2, n_masses=1,
+        damping=("prestressed",), qualities=(0.5, 1.0),
+        speeds=tuple(float(v) for v in range(40, 91, 5)), profiles=16, harmonics=400,
+        resamples=500,
+        description="A small grid for a first look and for CI: 2 spans x 2 frequencies x 1 mass "
+                    "x 1 damping law x 2 qualities = 8 systems x 16 profiles x 11 speeds")
+
+
+PRESETS: dict[str, Callable[[], StudySpec]] = {"paper": _paper, "convergence": _convergence,
+                                               "quick": _quick}
+
+
+def preset(name: str) -> StudySpec:
+    """A built-in study preset: ``paper``, ``convergence`` or ``quick``."""
+    if name not in PRESETS:
+        raise KeyError(name)
+    return PRESETS[name]()
+
+
+# --------------------------------------------------------------------------------------
+# The store
+
+
+def _coords(spec: StudySpec) -> dict:
+    sy = systems(spec)
+    shape = spec.shape
+    fv = np.zeros(shape[:2])
+    mv = np.zeros((shape[0], shape[2]))
+    dv = np.zeros((shape[0], shape[3]))
+    for s in sy:
+        i, j, k, d, _ = s.index
+        fv[i, j], mv[i, k], dv[i, d] = s.frequency, s.mass, s.damping
+    return {
+        "span": ("span", np.asarray(spec.spans, float), {"units": "m"}),
+        "frequency": ("frequency", np.arange(shape[1]), {"long_name": "frequency index"}),
+        "mass": ("mass", np.arange(shape[2]), {"long_name": "mass index"}),
+        "damping": ("damping", list(spec.damping), {"long_name": "EN 1991-2 Table 6.6 law"}),
+        "quality": ("quality", np.asarray(spec.qualities, float),
+                    {"long_name": "rail quality a (0 good, 1 poor)"}),
+        "speed": ("speed", np.asarray(spec.speeds, float), {"units": "m/s"}),
+        "profile": ("profile", np.arange(spec.profiles)),
+        "slope_limit": ("slope_limit", np.asarray(SLOPE_LIMITS, float)),
+        "frequency_value": (("span", "frequency"), fv, {"units": "Hz"}),
+        "mass_value": (("span", "mass"), mv, {"units": "kg"}),
+        "damping_value": (("span", "damping"), dv, {"units": "1"}),
+    }
+
+
+_SPEED_VARS = [f"{s}_{q}" for q in ("deflection", "acceleration")
+               for s in ("mean", "std", "q95", "reference", "mean_amplification",
+                         "std_amplification", "q95_amplification", "chi_sls")] + ["time_step"]
+_REQ_VARS = [f"required_profiles_{s}_{q}" for q in ("deflection", "acceleration")
+             for s in ("mean", "std")]
+_PEAK_VARS = ["peak_deflection", "peak_acceleration"]
+
+
+def _template(spec: StudySpec) -> xr.Dataset:
+    import dask.array as da
+
+    shape = spec.shape
+    g = GRID_DIMS
+    ns, npf, nl = len(spec.speeds), spec.profiles, len(SLOPE_LIMITS)
+    chunks1 = (1,) * 5
+    data = {}
+    for name in _SPEED_VARS:
+        data[name] = ((*g, "speed"), da.full((*shape, ns), np.nan, chunks=(*chunks1, ns)))
+    for name in _REQ_VARS:
+        data[name] = ((*g, "speed", "slope_limit"),
+                      da.full((*shape, ns, nl), -1, dtype=np.int64, chunks=(*chunks1, ns, nl)))
+    if spec.store_peaks:
+        for name in _PEAK_VARS:
+            data[name] = ((*g, "speed", "profile"),
+                          da.full((*shape, ns, npf), np.nan, chunks=(*chunks1, ns, npf)))
+    data["done"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
+    data["failed"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
+    data["task_seconds"] = (g, da.full(shape, np.nan, chunks=chunks1))
+    units = {"deflection": "m", "acceleration": "m/s^2"}
+    ds = xr.Dataset(data, coords=_coords(spec))
+    for name in ds.data_vars:
+        for q, u in units.items():
+            if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls",
+                                                                  "required")):
+                ds[name].attrs["units"] = u
+    ds.attrs.update(study=spec.to_json(), railbridge_version=__version__,
+                    store_format=STORE_FORMAT, seed=spec.seed, complete=0,
+                    seeds="profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))")
+    return ds
+
+
+def create_store(spec: StudySpec, path: str | Path) -> None:
+    """Create an empty store (all regions not done) for a study."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        _template(spec).to_zarr(path, mode="w-", compute=False, consolidated=False, zarr_format=2)
+
+
+def open_store(path: str | Path) -> xr.Dataset:
+    return xr.open_zarr(path, consolidated=False)
+
+
+def store_spec(path: str | Path) -> StudySpec:
+    """The study definition recorded in a store (refuses other store formats)."""
+    ds = open_store(path)
+    fmt = int(ds.attrs.get("store_format", -1))
+    if fmt != STORE_FORMAT:
+        raise ValueError(f"{path}: store format {fmt} written by railbridge "
+                         f"{ds.attrs.get('railbridge_version', '?')}; this version reads format "
+                         f"{STORE_FORMAT}")
+    return StudySpec.from_json(ds.attrs["study"])
+
+
+# --------------------------------------------------------------------------------------
+# Running
+
+
+def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
+    """Simulate one system and reduce it to the store's variables (one region)."""
+    bridge = system.bridge(spec.modes)
+    train = get_train(spec.train)
+    q_index = system.index[4]
+    spectrum = german_spectrum(system.quality, spec.wavelengths)
+    seed = np.random.SeedSequence(spec.seed, spawn_key=(q_index,))
+    profiles = harmonic_profiles(spectrum, spec.profiles, spec.harmonics, seed)
+    ds = simulate(bridge, train, list(spec.speeds), profiles, model=spec.model,
+                  steps_per_period=spec.steps_per_period, approach=spec.approach,
+                  free_vibration=spec.free_vibration, points=spec.points, workers=workers)
+    stats = analyse(ds, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
+    out = {}
+    for name in _SPEED_VARS:
+        out[name] = ds[name] if name == "time_step" else stats[name]
+    for name in _REQ_VARS:
+        out[name] = stats[name].astype(np.int64)
+    if spec.store_peaks:
+        for name in _PEAK_VARS:
+            out[name] = ds[name]
+    res = xr.Dataset(out).drop_vars([c for c in ("profile", "speed", "slope_limit")
+                                     if c in xr.Dataset(out).coords])
+    return res.expand_dims({d: 1 for d in GRID_DIMS})
+
+
+def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]]) -> list[tuple]:
+    """Dask task: compute some systems, write each region, then flag it done."""
+    import warnings
+
+    spec = StudySpec.from_json(spec_json)
+    table = {s.index: s for s in systems(spec)}
+    written = []
+    for idx in indices:
+        t0 = time.perf_counter()
+        res = run_system(spec, table[tuple(idx)])
+        region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            res.to_zarr(path, region={**region, "speed": slice(None), "profile": slice(None),
+                                      "slope_limit": slice(None)} if spec.store_peaks else
+                        {**region, "speed": slice(None), "slope_limit": slice(None)},
+                        consolidated=False)
+            _fsync_tree(Path(path))
+            flags = xr.Dataset({"done": (GRID_DIMS, np.ones((1,) * 5, np.int8)),
+                                "task_seconds": (GRID_DIMS, np.full((1,) * 5,
+                                                                    time.perf_counter() - t0))})
+            flags.to_zarr(path, region=region, consolidated=False)
+        written.append(tuple(idx))
+    return written
+
+
+def _fsync_tree(path: Path) -> None:
+    """Flush the store's files to disk so a done flag never precedes its data."""
+    if os.name != "posix":
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY)
+        os.fsync(fd)
+        os.close(fd)
+    except OSError:
+        pass
+    os.sync()
+
+
+def pending(path: str | Path) -> list[tuple[int, ...]]:
+    """Grid indices of the systems not yet done."""
+    done = open_store(path)["done"].values
+    return [tuple(int(i) for i in idx) for idx in np.argwhere(done == 0)]
+
+
+def run_study(spec: StudySpec, path: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, task_systems: int | None = None,
+              progress: Callable[[int, int], None] | None = None) -> dict:
+    """Create or resume a study store and run every system not yet done.
+
+    Parameters
+    ----------
+    spec : StudySpec
+    path : str or Path
+        The Zarr store. An existing store must hold the same study definition.
+    workers : int, optional
+        LocalCluster worker processes (default: all cores), one thread each.
+    scheduler : str, optional
+        Address of an existing Dask scheduler instead of a LocalCluster.
+    task_systems : int, optional
+        Systems per task (default ``spec.task_systems``).
+    progress : callable, optional
+        ``progress(done, total)`` after every finished task.
+    """
+    import threading
+
+    path = Path(path)
+    lock = acquire_lock(path)
+    stop = threading.Event()
+    beat = threading.Thread(target=_heartbeat, args=(lock, stop), daemon=True)
+    beat.start()
+    try:
+        return _run_locked(spec, path, workers, scheduler, task_systems, progress)
+    finally:
+        stop.set()
+        lock.unlink(missing_ok=True)
+
+
+def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    if not path.exists():
+        create_store(spec, path)
+    else:
+        stored = store_spec(path)
+        if stored.to_json() != spec.to_json():
+            raise ValueError(f"{path}: the store holds a different study ('{stored.name}'); "
+                             "use another --store or the same study definition")
+    todo = pending(path)
+    total = spec.n_systems
+    per = task_systems or spec.task_systems
+    groups = [todo[k:k + per] for k in range(0, len(todo), per)]
+    stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
+    t0 = time.perf_counter()
+    if groups:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            n = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            spec_json = spec.to_json()
+            futures = {client.submit(_write_task, str(path), spec_json, [list(i) for i in g],
+                                     pure=False, retries=2): g for g in groups}
+            done = total - len(todo)
+            failed: list[tuple[int, ...]] = []
+            for fut in as_completed(list(futures)):
+                try:
+                    done += len(fut.result())
+                except Exception as exc:  # noqa: BLE001 - record and go on with the others
+                    failed += [tuple(i) for i in futures[fut]]
+                    _mark_failed(path, futures[fut])
+                    stats.setdefault("errors", []).append(f"{type(exc).__name__}: {exc}")
+                if progress is not None:
+                    progress(done, total)
+            stats["failed"] = len(failed)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    stats["seconds"] = time.perf_counter() - t0
+    _mark_complete(path)
+    return stats
+
+
+def _mark_failed(path: Path, indices) -> None:
+    import warnings
+
+    for idx in indices:
+        region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
+        flags = xr.Dataset({"failed": (GRID_DIMS, np.ones((1,) * 5, np.int8))})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            flags.to_zarr(path, region=region, consolidated=False)
+
+
+def _mark_complete(path: Path) -> None:
+    import zarr
+
+    ds = open_store(path)
+    complete = int(ds["done"].values.all())
+    root = zarr.open_group(str(path), mode="r+")
+    root.attrs["complete"] = complete
+
+
+def study_status(path: str | Path) -> dict:
+    """Done / remaining counts, measured seconds per system and an ETA [s]."""
+    ds = open_store(path)
+    done = ds["done"].values
+    secs = ds["task_seconds"].values
+    failed = int(((ds["failed"].values == 1) & (done == 0)).sum())
+    n_done, total = int(done.sum()), int(done.size)
+    mean = float(np.nanmean(secs)) if n_done else float("nan")
+    return {"done": n_done, "remaining": total - n_done, "total": total, "failed": failed,
+            "complete": bool(done.all()),
+            "mean_seconds_per_system": mean,
+            "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan")}
+
+
+# --------------------------------------------------------------------------------------
+# Plan
+
+
+def system_steps(spec: StudySpec, system: System) -> int:
+    """Total time steps of one system over all speeds (known without running it)."""
+    bridge = system.bridge(spec.modes)
+    train = get_train(spec.train)
+    lam = spec.wavelengths[0]
+    steps = 0
+    for v in spec.speeds:
+        dt = auto_time_step(bridge, train, v, lam, spec.steps_per_period)
+        steps += build_system(bridge, train, v, dt, spec.approach, spec.free_vibration).n_steps
+    return steps
+
+
+def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
+         workers: int | None = None) -> dict:
+    """Number of analyses and projected wall time from a short measured calibration.
+
+    The calibration runs the first system of the largest and the smallest span at
+    two speeds with the study's profile count and measures the profile-steps per
+    second; every system's step count follows from the time-step rule.
+    """
+    sy = systems(spec)
+    by_span: dict[float, int] = {}
+    step_cache: dict[tuple, int] = {}
+    for s in sy:
+        key = (s.span, s.frequency)
+        if key not in step_cache:
+            step_cache[key] = system_steps(spec, s)
+        by_span[s.span] = by_span.get(s.span, 0) + step_cache[key]
+    rates = []
+    train = get_train(spec.train)
+    for span in sorted({min(spec.spans), max(spec.spans)}):
+        s = next(x for x in sy if x.span == span)
+        bridge = s.bridge(spec.modes)
+        prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
+                                 spec.harmonics, spec.seed)
+        simulate(bridge, train, [90.0], harmonic_profiles(german_spectrum(1.0), 2, seed=0))
+        t0 = time.perf_counter()
+        ds = simulate(bridge, train, list(calibration_speeds), prof, workers=1,
+                      steps_per_period=spec.steps_per_period, approach=spec.approach,
+                      free_vibration=spec.free_vibration, points=spec.points)
+        el = time.perf_counter() - t0
+        n = sum(build_system(bridge, train, v, float(dt), spec.approach, spec.free_vibration).n_steps
+                for v, dt in zip(calibration_speeds, ds.time_step.values, strict=True))
+        rates.append(n / el)
+    rate = float(np.mean(rates))  # steps per second for all profiles of one system, one core
+    n_workers = workers or os.cpu_count() or 1
+    total_steps = sum(by_span.values())
+    core_seconds = total_steps / rate
+    # A small allowance for statistics, store writes and scheduling per system.
+    overhead = 0.02
+    return {
+        "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
+        "speeds": len(spec.speeds), "analyses": spec.n_analyses,
+        "time_steps": total_steps, "steps_per_second_one_core": rate,
+        "workers": n_workers,
+        "projected_seconds": core_seconds * (1 + overhead) / n_workers,
+        "seconds_by_span": {f"{k:g}": v / rate / n_workers for k, v in sorted(by_span.items())},
+    }
+
+
+def format_seconds(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    h, rem = divmod(int(round(s)), 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h} h {m:02d} min" if h else f"{m} min {sec:02d} s"

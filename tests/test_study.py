@@ -1,0 +1,176 @@
+"""Studies on a real Dask LocalCluster: identical stores, resume after SIGKILL, locks."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from railbridge.cli import app
+from railbridge.config import load_study
+from railbridge.errors import InputError
+from railbridge.study import (
+    StoreLockedError,
+    StudySpec,
+    acquire_lock,
+    run_study,
+    study_status,
+)
+
+TINY = StudySpec(name="tiny", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
+                 damping=("prestressed",), qualities=(0.5, 1.0), speeds=(50.0, 70.0, 90.0),
+                 profiles=6, harmonics=100, resamples=100, train="railjet")
+
+TINY_TOML = textwrap.dedent("""
+    name = "tiny"
+    [grid]
+    spans = [15.0, 20.0, 25.0]
+    frequencies = 2
+    masses = 1
+    damping = ["prestressed"]
+    qualities = [1.0]
+    [analysis]
+    speeds = [40, 90, 10]
+    profiles = 6
+    [irregularity]
+    harmonics = 100
+    [statistics]
+    resamples = 100
+    """)
+
+
+def _load(path):
+    return xr.open_zarr(path, consolidated=False).load()
+
+
+def _assert_same_store(a, b):
+    for name in a.data_vars:
+        if name == "task_seconds":
+            continue
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+
+
+def test_same_store_for_1_and_2_workers_and_task_sizes(tmp_path):
+    s1 = run_study(TINY, tmp_path / "w1.zarr", workers=1, task_systems=1)
+    s2 = run_study(TINY, tmp_path / "w2.zarr", workers=2, task_systems=3)
+    assert s1["failed"] == s2["failed"] == 0
+    a, b = _load(tmp_path / "w1.zarr"), _load(tmp_path / "w2.zarr")
+    assert int(a.done.sum()) == TINY.n_systems
+    _assert_same_store(a, b)
+    assert a.attrs["study"] == b.attrs["study"] and int(a.attrs["complete"]) == 1
+    assert np.isfinite(a.chi_sls_acceleration.values).all()
+    # The same profiles serve every system: deflection peaks at each speed are in the
+    # same order across spans only by chance, but the stored seed rule is recorded.
+    assert "SeedSequence" in a.attrs["seeds"]
+    # Resuming a complete store runs nothing.
+    s3 = run_study(TINY, tmp_path / "w1.zarr", workers=1)
+    assert s3["tasks"] == 0
+
+
+def test_sigkill_and_resume_gives_identical_store(tmp_path):
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY_TOML)
+    killed, clean = tmp_path / "killed.zarr", tmp_path / "clean.zarr"
+    cmd = [sys.executable, "-m", "railbridge.cli", "study", "run", str(study), "--store",
+           str(killed), "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            time.sleep(0.5)
+            if killed.exists() and (killed / "done").exists():
+                try:
+                    if 1 <= int(_load(killed).done.sum()) < 6:
+                        break
+                except Exception:  # noqa: BLE001 - store still being created
+                    pass
+        else:
+            pytest.fail("the study did not make progress")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    st = study_status(killed)
+    assert not st["complete"] and st["remaining"] > 0
+    first = _load(killed)
+    done_before = first.done.values.astype(bool)
+    secs_before = first.task_seconds.values[done_before]
+    spec = load_study(study)
+    run_study(spec, killed, workers=1)  # the stale lock of the killed run is taken over
+    run_study(spec, clean, workers=2)
+    a, b = _load(killed), _load(clean)
+    _assert_same_store(a, b)
+    assert int(a.done.sum()) == spec.n_systems and study_status(killed)["complete"]
+    # Systems finished before the kill were not computed again.
+    np.testing.assert_array_equal(a.task_seconds.values[done_before], secs_before)
+
+
+def test_lock_refuses_a_second_run_and_takes_over_stale_locks(tmp_path):
+    store = tmp_path / "s.zarr"
+    lock = acquire_lock(store)
+    with pytest.raises(StoreLockedError, match="another run"):
+        run_study(TINY, store, workers=1)
+    # A lock left by a dead process on this host is stale.
+    data = json.loads(lock.read_text())
+    data["pid"] = 2**22 + 12345
+    lock.write_text(json.dumps(data))
+    again = acquire_lock(store)
+    assert again == lock
+    lock.unlink()
+
+
+def test_incompatible_store_refused(tmp_path):
+    import zarr
+
+    store = tmp_path / "s.zarr"
+    small = StudySpec(name="one", spans=(20.0,), n_frequencies=1, n_masses=1,
+                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=4,
+                      harmonics=50, resamples=50)
+    run_study(small, store, workers=1)
+    zarr.open_group(str(store), mode="r+").attrs["store_format"] = 999
+    with pytest.raises(ValueError, match="store format 999"):
+        run_study(small, store, workers=1)
+    other = StudySpec(name="two", spans=(20.0,), n_frequencies=1, n_masses=1,
+                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=4)
+    zarr.open_group(str(store), mode="r+").attrs["store_format"] = 1
+    with pytest.raises(ValueError, match="different study"):
+        run_study(other, store, workers=1)
+
+
+def test_study_files_and_presets(tmp_path):
+    paper = load_study("paper")
+    assert paper.n_systems == 1215 and paper.n_analyses == 1215 * 150 * 81
+    conv = load_study("convergence")
+    assert conv.n_systems == 243 and conv.n_analyses == 243 * 1000 * 81
+    f = tmp_path / "s.toml"
+    f.write_text('preset = "paper"\n[grid]\nspans = {start = 10, stop = 20, step = 5}\n'
+                 'qualities = [1.0]\n')
+    s = load_study(f)
+    assert s.spans == (10.0, 15.0, 20.0) and s.qualities == (1.0,) and s.n_frequencies == 5
+    f.write_text("[grid]\nspanz = [10]\n")
+    with pytest.raises(InputError, match="did you mean 'spans'"):
+        load_study(f)
+    with pytest.raises(InputError, match="neither a study preset"):
+        load_study("papper")
+
+
+def test_quick_preset_end_to_end_cli(tmp_path):
+    runner = CliRunner()
+    store = tmp_path / "quick.zarr"
+    res = runner.invoke(app, ["study", "run", "quick", "--store", str(store), "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["study", "status", str(store)])
+    assert res.exit_code == 0 and "complete" in res.output and "8 done" in res.output
+    res = runner.invoke(app, ["study", "figures", str(store), "-o", str(tmp_path / "fig")])
+    assert res.exit_code == 0, res.output
+    for name in ("fig12_mean_amplification.png", "fig16_chi_sls_acceleration.png",
+                 "fig17_chi_sls_vs_chi_ec.png", "fig08_09_required_profiles.png",
+                 "fig15_chi_sls_acceleration_speed_limits.png", "fig10_confidence_bounds.png"):
+        assert (tmp_path / "fig" / name).is_file(), name
