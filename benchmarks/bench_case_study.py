@@ -43,7 +43,7 @@ def main() -> None:
     med = statistics.median(times)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
-    print(f"time step rule: dt = 1 / ({STEPS_PER_PERIOD} * max(f_N bridge, f vehicle, "
+    print(f"time step rule: dt = 1 / ({STEPS_PER_PERIOD['newmark']} * max(f_N bridge, f vehicle, "
           f"v / lambda_min)); dt = {ds.time_step.values.min() * 1e3:.4f} .. "
           f"{ds.time_step.values.max() * 1e3:.4f} ms")
     print(f"steps over all speeds: {steps}, profiles incl. reference: {args.profiles + 1}")

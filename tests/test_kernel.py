@@ -60,3 +60,16 @@ def test_simulate_backends_agree(case_bridge, speed):
     b = simulate(case_bridge, train, [speed], prof, backend="numba", time_step=2e-3, approach=2.0)
     for k in ("peak_deflection", "peak_acceleration", "reference_peak_acceleration"):
         np.testing.assert_allclose(b[k], a[k], rtol=1e-9)
+
+
+def test_kernel_matches_numpy_exact_modal(case_bridge):
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 3, seed=5)
+    sys = build_system(case_bridge, train, 70.0, 1e-3, 5.0, 0.1, integrator="exact-modal")
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
+    s0 = initial_state(sys, prof, ex)
+    pts = np.linspace(0, case_bridge.span, 21)
+    a = integrate_numpy(sys, ex, s0, pts)
+    b = kernel.integrate(sys, ex, s0, pts)
+    for key in ("peak_deflection", "peak_acceleration"):
+        np.testing.assert_allclose(b[key], a[key], rtol=1e-9)

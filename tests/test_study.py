@@ -167,7 +167,7 @@ def test_quick_preset_end_to_end_cli(tmp_path):
     res = runner.invoke(app, ["study", "run", "quick", "--store", str(store), "--workers", "2"])
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["study", "status", str(store)])
-    assert res.exit_code == 0 and "complete" in res.output and "8 done" in res.output
+    assert res.exit_code == 0 and "complete" in res.output and "12 done" in " ".join(res.output.split())
     res = runner.invoke(app, ["study", "figures", str(store), "-o", str(tmp_path / "fig")])
     assert res.exit_code == 0, res.output
     for name in ("fig12_mean_amplification.png", "fig16_chi_sls_acceleration.png",

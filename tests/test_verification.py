@@ -106,3 +106,52 @@ def test_rigid_light_vehicle_tends_to_moving_force(case_bridge):
         b = simulate(case_bridge, tr, [60.0], None, approach=0.0, model="moving-force")
         d.append(abs(float(a[0]) / float(b.reference_peak_acceleration[0]) - 1))
     assert d[0] > d[1] > d[2]
+
+
+def test_exact_modal_free_vibration_has_no_period_error():
+    """A freely vibrating damped mode, integrated with a step of a quarter period."""
+    from railbridge.system import build_system, integrate_numpy, wheel_input
+
+    bridge = Bridge(20.0, 4e5, 5.0, 0.02, 2)
+    far = Train("far", (MovingForce(1.0, (0.0,), (1.0,)),))  # never reaches the bridge
+    T = 1 / 5.0
+    sys = build_system(bridge, far, 1.0, T / 4, approach=1000.0, free_vibration=0.0,
+                       integrator="exact-modal")
+    object.__setattr__(sys, "n_steps", 40)
+    ex = wheel_input(None, -2000.0, 100.0, 1.0)
+    u0 = np.zeros((2, 1))
+    u0[0] = 1e-3
+    w1 = bridge.angular_frequencies[0]
+    a0 = -(w1**2) * u0
+    out = integrate_numpy(sys, ex, (u0, np.zeros((2, 1)), a0, np.zeros(1, int)),
+                          np.linspace(0, 20, 3), record=True)
+    t = sys.times
+    wd = w1 * np.sqrt(1 - 0.02**2)
+    exact = 1e-3 * np.exp(-0.02 * w1 * t) * (np.cos(wd * t) + 0.02 * w1 / wd * np.sin(wd * t))
+    np.testing.assert_allclose(out["history"][:, 0, 0, 0], exact, atol=1e-12)
+
+
+@pytest.mark.parametrize("speed", [30.0, 90.0])
+def test_exact_modal_moving_force_matches_fryba_with_coarse_steps(cantero_bridge, speed):
+    # Exact for the uncoupled modes: a 2 ms step (Newmark would need far less) stays
+    # within 0.5 % of Frýba's closed form over the whole history.
+    train = Train("P", (MovingForce(1.0, (0.0,), (100e3,)),))
+    th = time_history(cantero_bridge, train, speed, None, points=[12.5], time_step=2e-3,
+                      approach=0.0, free_vibration=0.0, integrator="exact-modal")
+    w = th.deflection.values[:, 0, 0]
+    exact = fryba_midspan(cantero_bridge, 100e3, speed, th.time.values)
+    assert np.abs(w - exact).max() < 5e-3 * np.abs(exact).max()
+
+
+def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
+    from railbridge.irregularity import german_spectrum, harmonic_profiles
+
+    prof = harmonic_profiles(german_spectrum(1.0), 6, seed=3)
+    fine = simulate(case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75))
+    em = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal")
+    assert float(em.time_step[0]) == pytest.approx(1 / (25 * 78.75))
+    for k in ("peak_deflection", "peak_acceleration"):
+        np.testing.assert_allclose(em[k].values, fine[k].values, rtol=5e-3)
+    half = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal",
+                    time_step=float(em.time_step[0]) / 2)
+    np.testing.assert_allclose(em.peak_acceleration.values, half.peak_acceleration.values, rtol=5e-3)

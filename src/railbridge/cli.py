@@ -15,25 +15,27 @@ import numpy as np
 import tomli_w
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from . import __version__
 from .errors import InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Train–bridge interaction with random rail irregularities.")
-trains_app = typer.Typer(help="List the built-in trains, or show one.", invoke_without_command=True)
+trains_app = typer.Typer(help="List the built-in trains, or show one.", invoke_without_command=True,
+                         rich_markup_mode=None)
 app.add_typer(trains_app, name="trains")
 study_app = typer.Typer(help="Parametric studies: plan, run (Dask), status, verify, figures.",
-                        no_args_is_help=True)
+                        no_args_is_help=True, rich_markup_mode=None)
 app.add_typer(study_app, name="study")
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
 
 def _fail(msg: str) -> None:
-    err_console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -545,18 +547,50 @@ def study_figures_cmd(
 
 
 @app.command()
+def check(config: Annotated[Path | None, typer.Argument(help="Run configuration TOML.")] = None
+          ) -> None:
+    """Validate a run configuration without running it (exit 2 and one line if it is bad)."""
+    from .config import build_run, load_config
+
+    try:
+        cfg = load_config(config)
+        build_run(cfg)
+    except InputError as exc:
+        _fail(str(exc))
+    console.print(f"{config or 'default configuration'}: ok")
+
+
+@app.command()
 def version() -> None:
     """Print the package version."""
     console.print(__version__)
 
 
 def main() -> None:
-    """Entry point: bad input exits with status 2 and a one-line message."""
+    """Entry point: bad input exits with status 2 and a one-line message, never a traceback."""
     try:
-        app()
-    except InputError as exc:  # pragma: no cover - safety net
-        err_console.print(f"error: {exc}")
+        from typer._click import exceptions as cexc  # typer >= 0.20 vendors click
+    except ImportError:  # pragma: no cover
+        from click import exceptions as cexc
+
+    try:
+        code = app(standalone_mode=False)
+    except cexc.UsageError as exc:
+        hint = f"{exc.ctx.command_path}: " if getattr(exc, "ctx", None) is not None else ""
+        if type(exc).__name__ == "NoArgsIsHelpError" or not exc.format_message().strip():
+            typer.echo(exc.format_message())  # no arguments: show the help
+            sys.exit(0)
+        msg = " ".join(f"{hint}{exc.format_message()}".split())
+        err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
         sys.exit(2)
+    except cexc.Abort:
+        err_console.print("aborted")
+        sys.exit(130)
+    except InputError as exc:
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False,
+                          soft_wrap=True)
+        sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

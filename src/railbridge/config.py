@@ -87,7 +87,8 @@ class AnalysisConfig(_Strict):
     criterion: Annotated[float, Field(gt=0, lt=1)] = 0.01
     seed: Annotated[int, Field(ge=0)] = 2019
     time_step: Literal["auto"] | Pos = "auto"
-    steps_per_period: Annotated[int, Field(ge=4, le=10000)] = 40
+    steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
+    integrator: Literal["newmark", "exact-modal"] = "newmark"
     approach: NonNeg = 10.0
     free_vibration: NonNeg = 1.0
     points: Annotated[int, Field(ge=2, le=10001)] = 61
@@ -137,6 +138,10 @@ class RunConfig(_Strict):
             irr["quality"] = 1.0 if irr["psd"] == "german" else 6
         if irr["amplitude"] is None:
             irr["amplitude"] = 1.0
+        if data["analysis"]["steps_per_period"] is None:
+            from .system import STEPS_PER_PERIOD
+
+            data["analysis"]["steps_per_period"] = STEPS_PER_PERIOD[data["analysis"]["integrator"]]
         if irr["wavelengths"] is None:
             irr["wavelengths"] = [2.0, 100.0] if irr["psd"] != "fra" else [1.524, 304.8]
         return _drop_none(data)
@@ -237,7 +242,7 @@ def _kwargs(cfg: RunConfig) -> dict:
     an = cfg.analysis
     return dict(model=cfg.train.model, time_step=an.time_step,
                 steps_per_period=an.steps_per_period, approach=an.approach,
-                free_vibration=an.free_vibration, points=an.points)
+                free_vibration=an.free_vibration, points=an.points, integrator=an.integrator)
 
 
 # --------------------------------------------------------------------------------------
@@ -279,6 +284,7 @@ class StudyAnalysisConfig(_Strict):
     seed: Annotated[int, Field(ge=0)] | None = None
     modes: Annotated[int, Field(ge=1, le=50)] | None = None
     steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
+    integrator: Literal["newmark", "exact-modal"] | None = None
     approach: NonNeg | None = None
     free_vibration: NonNeg | None = None
     points: Annotated[int, Field(ge=2, le=10001)] | None = None
@@ -354,7 +360,7 @@ class StudyConfig(_Strict):
         an = self.analysis
         if an.speeds is not None:
             upd["speeds"] = tuple(AnalysisConfig(speeds=an.speeds).speed_values())
-        for key in ("profiles", "seed", "modes", "steps_per_period", "approach",
+        for key in ("profiles", "seed", "modes", "steps_per_period", "integrator", "approach",
                     "free_vibration", "points"):
             if getattr(an, key) is not None:
                 upd[key] = getattr(an, key)

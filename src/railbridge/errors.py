@@ -5,11 +5,34 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
-__all__ = ["InputError", "format_validation_error", "model_keys"]
+__all__ = ["InputError", "NumericalError", "format_validation_error", "model_keys"]
 
 
 class InputError(ValueError):
     """Bad input: the message is one line naming the file, the key and the problem."""
+
+
+class NumericalError(RuntimeError):
+    """The integration went wrong (non-finite or diverging); the message names system and speed."""
+
+
+#: Units of the input keys, named in every message about them.
+UNITS = {
+    "span": "m", "mass": "kg", "frequency": "Hz", "damping": "ratio, 0.01 = 1 %", "modes": "count",
+    "length": "m", "axles": "m from the vehicle front", "loads": "N", "stiffness": "N/m",
+    "wheel_mass": "kg", "front_overhang": "m", "pivot_distance": "m", "wheelbase": "m",
+    "body_mass": "kg", "body_pitch_inertia": "kg m^2", "bogie_mass": "kg",
+    "bogie_pitch_inertia": "kg m^2", "wheelset_mass": "kg", "primary_stiffness": "N/m",
+    "primary_damping": "N s/m", "secondary_stiffness": "N/m", "secondary_damping": "N s/m",
+    "speeds": "m/s", "profiles": "count", "time_step": "s or 'auto'", "approach": "m",
+    "free_vibration": "s", "points": "count", "wavelengths": "m", "quality": "a in [0, 1] or FRA class",
+    "amplitude": "scale factor", "harmonics": "count", "spans": "m", "frequencies": "Hz or count",
+    "masses": "count", "mass_per_length_min": "kg/m: a + b L", "mass_per_length_max": "kg/m: a + b L",
+    "qualities": "a in [0, 1]", "pf": "probability", "resamples": "count",
+    "acceleration_limit": "m/s^2", "seed": "integer >= 0", "count": "count",
+    "steps_per_period": "count", "max_profiles": "count", "batch_profiles": "count",
+    "criterion": "relative slope, 0.01 = 1 %", "significance": "probability",
+}
 
 
 def _suggest(key: str, choices: Iterable[str]) -> str:
@@ -34,6 +57,9 @@ def format_validation_error(exc: object, source: str = "", known_keys: Iterable[
         msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)
     elif err["type"] != "missing" and "input" in err and not isinstance(err["input"], dict):
         msg = f"{msg} (got {err['input']!r})"
+    named = [p for p in err["loc"] if isinstance(p, str) and p in UNITS]
+    if named and err["type"] != "extra_forbidden":
+        msg = f"{msg} [{UNITS[named[-1]]}]"
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     prefix = f"{source}: " if source else ""
     return f"{prefix}{loc}: {msg}{more}".replace("\n", " ")

@@ -23,7 +23,8 @@ import math
 import numba
 import numpy as np
 
-from .system import CoupledSystem, WheelInput
+from .errors import NumericalError
+from .system import CoupledSystem, WheelInput, bridge_coefficients, divergence_limit
 
 __all__ = ["integrate"]
 
@@ -43,12 +44,12 @@ def _argmax_point(shapes, q, p):
 
 
 @numba.njit(cache=True, nogil=True)
-def _kernel(span, v, dt, n_steps, mb, omega, zeta,
+def _kernel(span, v, dt, n_steps, mb, omega, zeta, pm, bet, gam,
             n_int, dof_off, ax_lo, ax_hi, start, c00, k00, dinv,
             x0, mw, kww, cww, sload, k0w, c0w,
             gx0, gh, gdata, shapes,
             ub, vb, ab, uv, vv, av,
-            pk_w, pk_a, pt_w, pt_a, st_w, st_a, hist, rec_every):
+            pk_w, pk_a, pt_w, pt_a, st_w, st_a, hist, rec_every, limit):
     N = omega.size
     P = ub.shape[1]
     V = n_int.size
@@ -110,13 +111,13 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
         # predictors
         for n in range(N):
             for p in range(P):
-                utb[n, p] = ub[n, p] + dt * vb[n, p] + dt4 * ab[n, p]
-                vtb[n, p] = vb[n, p] + dt2 * ab[n, p]
+                utb[n, p] = pm[n, 0, 0] * ub[n, p] + pm[n, 0, 1] * vb[n, p] + pm[n, 0, 2] * ab[n, p]
+                vtb[n, p] = pm[n, 1, 0] * ub[n, p] + pm[n, 1, 1] * vb[n, p] + pm[n, 1, 2] * ab[n, p]
                 bb[n, p] = -cb[n] * vtb[n, p] - kb[n] * utb[n, p]
         for n in range(N):
             for m in range(N):
                 sbb[n, m] = 0.0
-            sbb[n, n] = mb + dt2 * cb[n] + dt4 * kb[n]
+            sbb[n, n] = mb + gam[n] * cb[n] + bet[n] * kb[n]
         for j in range(first, last):
             nj = n_int[j]
             o = dof_off[j]
@@ -200,16 +201,19 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                     for m in range(N):
                         sbb[n, m] += phi[n] * (
                             m_i * phi[m]
-                            + dt2 * (2.0 * v * m_i * dphi[m] + cww[i] * phi[m])
-                            + dt4 * (m_i * v * v * ddphi[m] + cww[i] * v * dphi[m]
-                                     + kww[i] * phi[m]))
+                            + gam[m] * (2.0 * v * m_i * dphi[m] + cww[i] * phi[m])
+                            + bet[m] * (m_i * v * v * ddphi[m] + cww[i] * v * dphi[m]
+                                        + kww[i] * phi[m]))
                 for a in range(nj):
                     cf = dt2 * c0w[i, a] + dt4 * k0w[i, a]
                     if cf != 0.0:
                         for n in range(N):
                             sbv[j, n, a] += phi[n] * cf
+                    ca = c0w[i, a]
+                    ka = k0w[i, a]
                     for n in range(N):
-                        svb[j, a, n] += cf * phi[n] + dt4 * c0w[i, a] * v * dphi[n]
+                        svb[j, a, n] += (gam[n] * ca * phi[n]
+                                         + bet[n] * (ka * phi[n] + ca * v * dphi[n]))
         # condense the vehicles onto the bridge modes
         for j in range(first, last):
             nj = n_int[j]
@@ -288,8 +292,8 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                     vv[o + a, p] = vtv[o + a, p] + dt2 * av[o + a, p]
         for n in range(N):
             for p in range(P):
-                ub[n, p] = utb[n, p] + dt4 * ab[n, p]
-                vb[n, p] = vtb[n, p] + dt2 * ab[n, p]
+                ub[n, p] = utb[n, p] + bet[n] * ab[n, p]
+                vb[n, p] = vtb[n, p] + gam[n] * ab[n, p]
         # Peaks over the evaluation points. The points are symmetric about midspan
         # and odd (even) modes are symmetric (antisymmetric), so for a mirror pair
         # w = S + A and S - A: max(|w|) over the pair is |S| + |A|.
@@ -324,6 +328,13 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                 pk_a[p] = mxa[p]
                 st_a[p] = step
                 pt_a[p] = _argmax_point(shapes, ab, p)
+        # Guard: stop at the first non-finite or absurd modal displacement.
+        if step % 64 == 0 or step == n_steps:
+            for n in range(N):
+                for p in range(P):
+                    x = ub[n, p]
+                    if not (abs(x) <= limit):
+                        return step
         if rec_every > 0 and step % rec_every == 0:
             r = step // rec_every
             for n in range(N):
@@ -332,6 +343,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta,
                     hist[r, 1, n, p] = vb[n, p]
                     hist[r, 2, n, p] = ab[n, p]
 
+    return 0
 
 def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
               points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
@@ -379,14 +391,19 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
         "deflection_step": np.zeros(P, np.int64), "acceleration_step": np.zeros(P, np.int64),
     }
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
-    _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta,
+    pm, bet, gam = bridge_coefficients(sys)
+    bad = _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta, pm, bet, gam,
             sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, start, sys.c00, sys.k00, dinv,
             sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w,
             excitation.x_start, excitation.h, excitation.data, shapes,
             ub, vb, ab, uv, vv, av,
             out["peak_deflection"], out["peak_acceleration"], out["deflection_point"],
             out["acceleration_point"], out["deflection_step"], out["acceleration_step"],
-            hist, 1 if record else 0)
+            hist, 1 if record else 0, divergence_limit(sys))
+    if bad:
+        raise NumericalError(
+            f"integration diverged or became non-finite at t = {bad * dt:.4g} s "
+            f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)")
     if record:
         out["history"] = hist
     return out

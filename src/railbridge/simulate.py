@@ -7,6 +7,7 @@ threads (the kernel releases the GIL).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -17,9 +18,9 @@ import xarray as xr
 
 from . import kernel
 from .bridge import Bridge
+from .errors import InputError
 from .irregularity import HarmonicProfiles, TabulatedProfile
 from .system import (
-    STEPS_PER_PERIOD,
     WheelInput,
     auto_time_step,
     build_system,
@@ -67,13 +68,14 @@ def simulate(
     *,
     model: str = "interaction",
     time_step: float | str = "auto",
-    steps_per_period: int = STEPS_PER_PERIOD,
+    steps_per_period: int | None = None,
     approach: float = DEFAULT_APPROACH,
     free_vibration: float = DEFAULT_FREE_VIBRATION,
     points: int = DEFAULT_POINTS,
     backend: str = "numba",
     workers: int | None = None,
     batch: int = 256,
+    integrator: str = "newmark",
     progress: Callable[[float], None] | None = None,
 ) -> xr.Dataset:
     """Peak bridge responses for every speed and profile, plus the perfect-rail reference.
@@ -90,8 +92,9 @@ def simulate(
         Fully coupled vehicles, or the static axle loads as moving forces.
     time_step : "auto" or float
         Time step [s]; "auto" applies :func:`railbridge.system.auto_time_step`.
-    steps_per_period : int
-        Steps per period of the fastest vibration for the automatic rule.
+    steps_per_period : int, optional
+        Steps per period of the fastest vibration for the automatic rule
+        (default 50 for Newmark, 25 for exact-modal).
     approach : float
         Rigid track run by the first axle before the bridge [m].
     free_vibration : float
@@ -100,6 +103,10 @@ def simulate(
         Number of equally spaced evaluation points from support to support.
     backend : {"numba", "numpy"}
         The compiled kernel or the plain NumPy path (slow; for checks).
+    integrator : {"newmark", "exact-modal"}
+        Bridge modes by Newmark's average acceleration rule (the paper's), or
+        propagated exactly for a force linear over each step
+        (:func:`railbridge.system.bridge_coefficients`); vehicles always use Newmark.
     workers : int, optional
         Threads running speeds in parallel (default: CPU count).
     batch : int
@@ -127,8 +134,9 @@ def simulate(
     run_profiles = None if model == "moving-force" else profiles
     x_pts = np.linspace(0.0, bridge.span, points)
     lam = _shortest_wavelength(run_profiles)
-    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period)
+    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period, integrator)
                     if time_step == "auto" else float(time_step) for v in speeds])
+    notes = check_numerics(bridge, run_train, speeds, dts, lam, integrator, time_step == "auto")
     axles = run_train.axle_positions
     span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
     x_min = -(approach + axles[-1] - axles[0]) - 1.0
@@ -139,7 +147,7 @@ def simulate(
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
 
     def one(k: int) -> list[dict[str, np.ndarray]]:
-        sys = build_system(bridge, run_train, speeds[k], dts[k], approach, free_vibration)
+        sys = build_system(bridge, run_train, speeds[k], dts[k], approach, free_vibration, integrator)
         res = []
         for b, ex in zip(batches, inputs, strict=True):
             state0 = initial_state(sys, b, ex, reference=(ex is inputs[0]))
@@ -154,7 +162,58 @@ def simulate(
             results[k] = res
             if progress is not None:
                 progress(done / speeds.size)
-    return _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles)
+    ds = _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles)
+    ds.attrs["warnings"] = json.dumps(notes)
+    ds.attrs["integrator"] = integrator
+    return ds
+
+
+class RailbridgeWarning(UserWarning):
+    """A result that is still usable but deserves a second look (reason stored in the results)."""
+
+
+def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.ndarray,
+                   shortest_wavelength: float, integrator: str = "newmark",
+                   auto: bool = True) -> list[str]:
+    """Stop on a time step that cannot resolve the system; list warnings otherwise.
+
+    Raises InputError when a step gives fewer than 4 steps per period of the
+    fastest vibration (highest bridge mode, vehicle mode or irregularity
+    excitation). Warns (and returns the reasons, stored in the results'
+    ``warnings`` attribute) when a user-given step is coarser than half the
+    automatic one, and when the modes kept do not reach the excitation
+    frequency ``v / lambda_min`` or the 30 Hz of EN 1991-2 §6.4.6.3.3(3).
+    """
+    import warnings as _w
+
+    from .system import STEPS_PER_PERIOD, vehicle_frequency_max
+
+    notes: list[str] = []
+    f_bridge = float(bridge.frequencies[-1])
+    f_veh = vehicle_frequency_max(train)
+    name = f"L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz"
+    for v, dt in zip(speeds, dts, strict=True):
+        f_rail = v / shortest_wavelength if shortest_wavelength > 0 else 0.0
+        f_max = max(f_bridge, f_veh, f_rail)
+        n = 1.0 / (dt * f_max)
+        if n < 4:
+            raise InputError(
+                f"analysis.time_step: {dt:g} s gives {n:.2g} steps per period of the fastest "
+                f"vibration ({f_max:.4g} Hz) at v = {v:g} m/s ({name}); need at least 4 "
+                f"(time_step = 'auto' gives {1 / (STEPS_PER_PERIOD[integrator] * f_max):.3g} s)")
+        if not auto and n < STEPS_PER_PERIOD[integrator] / 2:
+            notes.append(f"v = {v:g} m/s: time step {dt:g} s is only {n:.3g} steps per period of "
+                         f"{f_max:.4g} Hz; peak accelerations may be off by more than 1 %")
+    f_rail_max = float(speeds.max()) / shortest_wavelength if shortest_wavelength > 0 else 0.0
+    if f_bridge < f_rail_max:
+        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz but the irregularity excites up "
+                     f"to {f_rail_max:.4g} Hz at {float(speeds.max()):g} m/s: consider more modes")
+    if f_bridge < 30.0:
+        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz, below the 30 Hz that "
+                     f"EN 1991-2 §6.4.6.3.3(3) asks for accelerations: consider more modes")
+    for note in notes:
+        _w.warn(f"{name}: {note}", RailbridgeWarning, stacklevel=3)
+    return notes
 
 
 def _batches(profiles: Profiles, batch: int) -> list:
@@ -215,10 +274,10 @@ def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) ->
 
 def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles = None, *,
                  points: Sequence[float] | None = None, model: str = "interaction",
-                 time_step: float | str = "auto", steps_per_period: int = STEPS_PER_PERIOD,
+                 time_step: float | str = "auto", steps_per_period: int | None = None,
                  approach: float = DEFAULT_APPROACH,
                  free_vibration: float = DEFAULT_FREE_VIBRATION,
-                 backend: str = "numba") -> xr.Dataset:
+                 backend: str = "numba", integrator: str = "newmark") -> xr.Dataset:
     """Deflection and acceleration histories at chosen points for one speed.
 
     Returns a Dataset with ``deflection(time, x, profile)`` [m] and
@@ -228,9 +287,9 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
     run_train = train.as_moving_forces() if model == "moving-force" else train
     run_profiles = None if model == "moving-force" else profiles
     lam = _shortest_wavelength(run_profiles)
-    dt = (auto_time_step(bridge, run_train, speed, lam, steps_per_period)
+    dt = (auto_time_step(bridge, run_train, speed, lam, steps_per_period, integrator)
           if time_step == "auto" else float(time_step))
-    sys = build_system(bridge, run_train, speed, dt, approach, free_vibration)
+    sys = build_system(bridge, run_train, speed, dt, approach, free_vibration, integrator)
     axles = run_train.axle_positions
     span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
     ex: WheelInput = wheel_input(run_profiles, -(approach + axles[-1] - axles[0]) - 1.0,

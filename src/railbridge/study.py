@@ -160,7 +160,8 @@ class StudySpec:
     approach: float = 10.0
     free_vibration: float = 1.0
     points: int = 61
-    steps_per_period: int = 50
+    steps_per_period: int | None = None
+    integrator: str = "exact-modal"
     resamples: int = 2000
     pf: float = 1e-3
     task_systems: int = 1
@@ -266,12 +267,12 @@ def _convergence() -> StudySpec:
 
 def _quick() -> StudySpec:
     return StudySpec(
-        name="quick", spans=(15.0, 25.0), n_frequencies=2, n_masses=1,
+        name="quick", spans=(10.0, 20.0, 30.0), n_frequencies=2, n_masses=1,
         damping=("prestressed",), qualities=(0.5, 1.0),
-        speeds=tuple(float(v) for v in range(40, 91, 5)), profiles=16, harmonics=400,
+        speeds=tuple(float(v) for v in range(20, 91, 5)), profiles=40, harmonics=500,
         resamples=500,
-        description="A small grid for a first look and for CI: 2 spans x 2 frequencies x 1 mass "
-                    "x 1 damping law x 2 qualities = 8 systems x 16 profiles x 11 speeds")
+        description="A small grid for a first look and for CI: 3 spans x 2 frequencies x 1 mass "
+                    "x 1 damping law x 2 qualities = 12 systems x 40 profiles x 15 speeds")
 
 
 PRESETS: dict[str, Callable[[], StudySpec]] = {"paper": _paper, "convergence": _convergence,
@@ -393,7 +394,8 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     profiles = harmonic_profiles(spectrum, spec.profiles, spec.harmonics, seed)
     ds = simulate(bridge, train, list(spec.speeds), profiles, model=spec.model,
                   steps_per_period=spec.steps_per_period, approach=spec.approach,
-                  free_vibration=spec.free_vibration, points=spec.points, workers=workers)
+                  free_vibration=spec.free_vibration, points=spec.points, workers=workers,
+                  integrator=spec.integrator)
     stats = analyse(ds, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
     out = {}
     for name in _SPEED_VARS:
@@ -511,6 +513,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    dashboard_address=None)
             client = Client(cluster)
+        stats["cluster_seconds"] = time.perf_counter() - t0
         try:
             spec_json = spec.to_json()
             futures = {client.submit(_write_task, str(path), spec_json, [list(i) for i in g],
@@ -532,6 +535,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             if cluster is not None:
                 cluster.close()
     stats["seconds"] = time.perf_counter() - t0
+    stats["workers"] = (workers or os.cpu_count() or 1) if not scheduler else None
     _mark_complete(path)
     return stats
 
@@ -581,7 +585,7 @@ def system_steps(spec: StudySpec, system: System) -> int:
     lam = spec.wavelengths[0]
     steps = 0
     for v in spec.speeds:
-        dt = auto_time_step(bridge, train, v, lam, spec.steps_per_period)
+        dt = auto_time_step(bridge, train, v, lam, spec.steps_per_period, spec.integrator)
         steps += build_system(bridge, train, v, dt, spec.approach, spec.free_vibration).n_steps
     return steps
 
@@ -602,35 +606,57 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
         if key not in step_cache:
             step_cache[key] = system_steps(spec, s)
         by_span[s.span] = by_span.get(s.span, 0) + step_cache[key]
-    rates = []
+    from . import kernel
+    from .simulate import _grid_step
+    from .system import initial_state, wheel_input
+
     train = get_train(spec.train)
+    rates, setups, inits = [], [], []
+    kernel.integrate  # noqa: B018 - compiled on first use below
     for span in sorted({min(spec.spans), max(spec.spans)}):
         s = next(x for x in sy if x.span == span)
         bridge = s.bridge(spec.modes)
         prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
                                  spec.harmonics, spec.seed)
-        simulate(bridge, train, [90.0], harmonic_profiles(german_spectrum(1.0), 2, seed=0))
+        axles = train.axle_positions
         t0 = time.perf_counter()
-        ds = simulate(bridge, train, list(calibration_speeds), prof, workers=1,
-                      steps_per_period=spec.steps_per_period, approach=spec.approach,
-                      free_vibration=spec.free_vibration, points=spec.points)
-        el = time.perf_counter() - t0
-        n = sum(build_system(bridge, train, v, float(dt), spec.approach, spec.free_vibration).n_steps
-                for v, dt in zip(calibration_speeds, ds.time_step.values, strict=True))
-        rates.append(n / el)
+        ex = wheel_input(prof, -(spec.approach + axles[-1] - axles[0]) - 1.0,
+                         span + 30.0, _grid_step(prof, spec.wavelengths[0]))
+        setups.append(time.perf_counter() - t0)
+        pts = np.linspace(0.0, span, spec.points)
+        steps = seconds = 0.0
+        for k, v in enumerate(calibration_speeds):
+            dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period,
+                                spec.integrator)
+            sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration,
+                                spec.integrator)
+            t0 = time.perf_counter()
+            state = initial_state(sys_, prof, ex)
+            inits.append(time.perf_counter() - t0)
+            if k == 0:  # compile / warm up
+                kernel.integrate(sys_, ex, state, pts)
+            t0 = time.perf_counter()
+            kernel.integrate(sys_, ex, state, pts)
+            seconds += time.perf_counter() - t0
+            steps += sys_.n_steps
+        rates.append(steps / seconds)
     rate = float(np.mean(rates))  # steps per second for all profiles of one system, one core
+    setup = float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits))
     n_workers = workers or os.cpu_count() or 1
     total_steps = sum(by_span.values())
-    core_seconds = total_steps / rate
+    core_seconds = total_steps / rate + setup * spec.n_systems
     # A small allowance for statistics, store writes and scheduling per system.
     overhead = 0.02
+    per_span = {L: v / rate + setup * sum(1 for x in sy if x.span == L) for L, v in by_span.items()}
     return {
         "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
         "speeds": len(spec.speeds), "analyses": spec.n_analyses,
         "time_steps": total_steps, "steps_per_second_one_core": rate,
         "workers": n_workers,
         "projected_seconds": core_seconds * (1 + overhead) / n_workers,
-        "seconds_by_span": {f"{k:g}": v / rate / n_workers for k, v in sorted(by_span.items())},
+        "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers
+                            for k, v in sorted(per_span.items())},
+        "setup_seconds_per_system": setup,
     }
 
 
