@@ -44,7 +44,6 @@ def main() -> None:
     proj = p
 
     if not args.skip_system:
-        s = systems(paper)[-1 - 0]  # shortest span is first; take the stiffest of span 10
         s = max((x for x in systems(paper) if x.span == min(paper.spans)), key=lambda x: x.frequency)
         t0 = time.perf_counter()
         run_system(paper, s)
@@ -67,14 +66,17 @@ def main() -> None:
                 task_s = float(np.nansum(xr.open_zarr(d / "q.zarr", consolidated=False)
                                          .task_seconds.values))
                 if w == 1:
-                    overhead.append((stats["seconds"] - task_s) / stats["seconds"])
+                    # Outside the tasks' own compute, after the cluster is up: scheduling,
+                    # worker start-up (numba cache load), store writes and flags.
+                    busy = stats["seconds"] - stats.get("cluster_seconds", 0.0)
+                    overhead.append((busy - task_s) / busy)
             finally:
                 shutil.rmtree(d, ignore_errors=True)
     m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
     print(f"quick preset ({quick.n_systems} systems): 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
           f"(medians of {args.repeats}); speed-up {m1 / m2:.2f}x")
-    print(f"quick preset, 1 worker: share of wall time outside the tasks (cluster start, "
-          f"scheduling, store set-up): {100 * statistics.median(overhead):.1f} %")
+    print(f"quick preset, 1 worker: share of the run (after the LocalCluster is up) spent outside "
+          f"the tasks' compute: {100 * statistics.median(overhead):.1f} %")
 
 
 if __name__ == "__main__":

@@ -499,6 +499,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             raise ValueError(f"{path}: the store holds a different study ('{stored.name}'); "
                              "use another --store or the same study definition")
     todo = pending(path)
+    # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
+    # evenly loaded to the end. Results do not depend on the order.
+    table = {s.index: s for s in systems(spec)}
+    todo.sort(key=lambda i: -table[i].frequency)
     total = spec.n_systems
     per = task_systems or spec.task_systems
     groups = [todo[k:k + per] for k in range(0, len(todo), per)]
