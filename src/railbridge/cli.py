@@ -499,6 +499,13 @@ def study_run(
         except (ValueError, StoreLockedError, OSError) as exc:
             _fail(str(exc).splitlines()[0])
             return
+    if stats.get("failed"):
+        first = stats.get("errors", ["?"])[0].splitlines()[0]
+        err_console.print(f"[bold red]error:[/] {escape(str(store))}: {stats['failed']} system(s) "
+                          f"failed and are not marked done ({escape(first)}); finished regions "
+                          f"are kept; fix the cause and run again to resume", highlight=False,
+                          soft_wrap=True)
+        raise typer.Exit(1)
     console.print(f"done: {stats['systems']} systems ({stats['already_done']} were already done), "
                   f"{stats['tasks']} tasks in {format_seconds(stats['seconds'])}")
 
@@ -523,6 +530,28 @@ def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
                       f"{format_seconds(st['eta_seconds_one_worker'] / (os.cpu_count() or 1))} "
                       f"on {os.cpu_count()} (measured {st['mean_seconds_per_system']:.1f} s per "
                       f"system)")
+
+
+@study_app.command("verify")
+def study_verify_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]) -> None:
+    """Check that every region marked done is complete and finite (exit 1 if not)."""
+    from .study import verify_store
+
+    if not store.exists():
+        _fail(f"{store}: no such store")
+    try:
+        res = verify_store(store)
+    except (ValueError, KeyError, OSError) as exc:
+        _fail(f"{store}: {str(exc).splitlines()[0]}")
+        return
+    for p in res["problems"]:
+        err_console.print(f"problem: {escape(p)}", highlight=False, soft_wrap=True)
+    if res["problems"]:
+        err_console.print(f"{store}: {len(res['problems'])} problem(s) in {res['checked']} done "
+                          f"regions", highlight=False)
+        raise typer.Exit(1)
+    console.print(f"{store}: {res['checked']} of {res['total']} regions done, all complete and "
+                  f"finite")
 
 
 @study_app.command("figures")

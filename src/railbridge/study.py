@@ -51,6 +51,7 @@ __all__ = [
     "plan",
     "STORE_FORMAT",
     "StoreLockedError",
+    "verify_store",
 ]
 
 class StoreLockedError(RuntimeError):
@@ -419,6 +420,7 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]]) -> li
     written = []
     for idx in indices:
         t0 = time.perf_counter()
+        _inject_fault(tuple(idx))
         res = run_system(spec, table[tuple(idx)])
         region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
         with warnings.catch_warnings():
@@ -434,6 +436,28 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]]) -> li
             flags.to_zarr(path, region=region, consolidated=False)
         written.append(tuple(idx))
     return written
+
+
+def _inject_fault(idx: tuple[int, ...]) -> None:
+    """Fault injection for the fault tests, driven by ``RAILBRIDGE_FAULT_INJECT``.
+
+    ``kill-once:MARKER``: the worker process kills itself (SIGKILL) the first time
+    (when MARKER does not exist yet). ``oserror:i,j,k,d,q``: writing that system
+    fails with ENOSPC ("No space left on device"). Unset in normal use.
+    """
+    spec = os.environ.get("RAILBRIDGE_FAULT_INJECT", "")
+    if not spec:
+        return
+    kind, _, arg = spec.partition(":")
+    if kind == "kill-once":
+        marker = Path(arg)
+        if not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), 9)
+    elif kind == "oserror" and tuple(int(x) for x in arg.split(",")) == tuple(idx):
+        import errno
+
+        raise OSError(errno.ENOSPC, "No space left on device (injected)")
 
 
 def _fsync_tree(path: Path) -> None:
@@ -562,6 +586,38 @@ def _mark_complete(path: Path) -> None:
     complete = int(ds["done"].values.all())
     root = zarr.open_group(str(path), mode="r+")
     root.attrs["complete"] = complete
+
+
+def verify_store(path: str | Path) -> dict:
+    """Check that every region marked done is complete and finite.
+
+    Returns ``{"checked": n, "problems": [...]}``; each problem names the system
+    (its grid coordinates) and the variable.
+    """
+    store_spec(path)  # refuses other formats
+    ds = open_store(path).load()
+    done = ds["done"].values.astype(bool)
+    problems: list[str] = []
+    names = [n for n in ds.data_vars if set(GRID_DIMS) <= set(ds[n].dims)
+             and n not in ("done", "failed", "task_seconds")]
+    for idx in np.argwhere(done):
+        sel = dict(zip(GRID_DIMS, (int(i) for i in idx), strict=True))
+        label = (f"span {float(ds.span[sel['span']]):g} m, frequency {sel['frequency']}, "
+                 f"mass {sel['mass']}, damping {ds.damping.values[sel['damping']]}, "
+                 f"quality {float(ds.quality[sel['quality']]):g}")
+        for n in names:
+            vals = ds[n].isel(sel).values
+            if n.startswith("required_profiles"):
+                if np.any(vals < 0):
+                    problems.append(f"{label}: {n} missing")
+            elif not np.all(np.isfinite(vals)):
+                problems.append(f"{label}: {n} has {int((~np.isfinite(vals)).sum())} "
+                                f"non-finite values")
+            elif n.startswith("peak_") and np.any(vals <= 0):
+                problems.append(f"{label}: {n} has non-positive peaks")
+        if not np.isfinite(ds["task_seconds"].isel(sel).values):
+            problems.append(f"{label}: done without a recorded task time")
+    return {"checked": int(done.sum()), "total": int(done.size), "problems": problems}
 
 
 def study_status(path: str | Path) -> dict:
