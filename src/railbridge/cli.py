@@ -20,7 +20,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, NumericalError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Train–bridge interaction with random rail irregularities.")
@@ -55,7 +55,7 @@ def run(
         cfg = load_config(config)
         bridge, train, profiles, speeds, kwargs = build_run(cfg)
     except InputError as exc:
-        _fail(str(exc))
+        _fail(_with_source(str(exc), config))
         return
     resolved = cfg.resolved()
     an, st = cfg.analysis, cfg.statistics
@@ -81,6 +81,9 @@ def run(
                 ds = simulate(bridge, train, speeds, profiles, workers=workers,
                               progress=lambda f: bar.update(task, completed=f), **kwargs)
         except (ValueError, InputError) as exc:
+            _fail(_with_source(str(exc), config))
+            return
+        except NumericalError as exc:
             _fail(str(exc))
             return
     _write_outputs(ds, resolved, outdir, st.pf, st.resamples, st.acceleration_limit,
@@ -579,14 +582,32 @@ def study_figures_cmd(
 def check(config: Annotated[Path | None, typer.Argument(help="Run configuration TOML.")] = None
           ) -> None:
     """Validate a run configuration without running it (exit 2 and one line if it is bad)."""
+    import warnings as _w
+
     from .config import build_run, load_config
+    from .irregularity import Spectrum
+    from .simulate import time_steps
 
     try:
         cfg = load_config(config)
-        build_run(cfg)
+        bridge, train, profiles, speeds, kw = build_run(cfg)
+        with _w.catch_warnings(record=True) as caught:
+            _w.simplefilter("always")
+            time_steps(bridge, train, speeds, None if isinstance(profiles, Spectrum) else profiles,
+                       kw["time_step"], kw["steps_per_period"], kw["integrator"], kw["model"])
     except InputError as exc:
-        _fail(str(exc))
+        _fail(_with_source(str(exc), config))
+    for w in caught:
+        console.print(f"warning: {escape(str(w.message))}", highlight=False)
     console.print(f"{config or 'default configuration'}: ok")
+
+
+def _with_source(msg: str, config: Path | None) -> str:
+    """Prefix the config file name where the message does not name a file yet."""
+    if config is None or msg.startswith(str(config)) or ".toml:" in msg.split(" ")[0] \
+            or ".csv" in msg.split(" ")[0]:
+        return msg
+    return f"{config}: {msg}"
 
 
 @app.command()

@@ -35,6 +35,9 @@ UNITS = {
 }
 
 
+_TYPE_NAMES = {"int", "float", "str", "bool", "tuple", "list", "dict", "none", "literal"}
+
+
 def _suggest(key: str, choices: Iterable[str]) -> str:
     close = difflib.get_close_matches(key, list(choices), n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
@@ -48,9 +51,10 @@ def format_validation_error(exc: object, source: str = "", known_keys: Iterable[
     errors = exc.errors()  # type: ignore[attr-defined]
     # An unknown key usually explains the "missing" errors that come with it.
     err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
-    parts = [f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]]
-    # Pydantic puts the tag of a tagged union in the location; drop it.
-    parts = [p for p in parts if p not in ("moving-force", "sprung-mass", "rail-vehicle")]
+    # Pydantic puts union members ("tuple[...]", "constrained-int", a union tag) in the
+    # location; keep only the keys and list indices a person wrote.
+    parts = [f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]
+             if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)]
     loc = ".".join(parts).replace(".[", "[") or "(top level)"
     msg = err["msg"]
     if err["type"] == "extra_forbidden":

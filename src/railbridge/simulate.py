@@ -133,10 +133,9 @@ def simulate(
     # Moving forces do not see the rail: every profile equals the reference.
     run_profiles = None if model == "moving-force" else profiles
     x_pts = np.linspace(0.0, bridge.span, points)
+    dts, notes = time_steps(bridge, run_train, speeds, run_profiles, time_step, steps_per_period,
+                            integrator)
     lam = _shortest_wavelength(run_profiles)
-    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period, integrator)
-                    if time_step == "auto" else float(time_step) for v in speeds])
-    notes = check_numerics(bridge, run_train, speeds, dts, lam, integrator, time_step == "auto")
     axles = run_train.axle_positions
     span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
     x_min = -(approach + axles[-1] - axles[0]) - 1.0
@@ -192,6 +191,7 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
     f_bridge = float(bridge.frequencies[-1])
     f_veh = vehicle_frequency_max(train)
     name = f"L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz"
+    coarse: list[tuple[float, float, float, float]] = []
     for v, dt in zip(speeds, dts, strict=True):
         f_rail = v / shortest_wavelength if shortest_wavelength > 0 else 0.0
         f_max = max(f_bridge, f_veh, f_rail)
@@ -202,8 +202,13 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
                 f"vibration ({f_max:.4g} Hz) at v = {v:g} m/s ({name}); need at least 4 "
                 f"(time_step = 'auto' gives {1 / (STEPS_PER_PERIOD[integrator] * f_max):.3g} s)")
         if not auto and n < STEPS_PER_PERIOD[integrator] / 2:
-            notes.append(f"v = {v:g} m/s: time step {dt:g} s is only {n:.3g} steps per period of "
-                         f"{f_max:.4g} Hz; peak accelerations may be off by more than 1 %")
+            coarse.append((float(v), float(dt), n, f_max))
+    if coarse:
+        worst = min(coarse, key=lambda c: c[2])
+        notes.append(f"time step {worst[1]:g} s is only {worst[2]:.3g} steps per period of "
+                     f"{worst[3]:.4g} Hz (at {len(coarse)} speeds, {coarse[0][0]:g}-{coarse[-1][0]:g} "
+                     f"m/s; 'auto' uses {STEPS_PER_PERIOD[integrator]}): peak accelerations may be "
+                     f"off by more than 1 %")
     f_rail_max = float(speeds.max()) / shortest_wavelength if shortest_wavelength > 0 else 0.0
     if f_bridge < f_rail_max:
         notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz but the irregularity excites up "
@@ -214,6 +219,19 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
     for note in notes:
         _w.warn(f"{name}: {note}", RailbridgeWarning, stacklevel=3)
     return notes
+
+
+def time_steps(bridge: Bridge, train: Train, speeds, profiles: Profiles = None,
+               time_step: float | str = "auto", steps_per_period: int | None = None,
+               integrator: str = "newmark", model: str = "interaction") -> tuple[np.ndarray, list]:
+    """The time step per speed [s] and the numerical warnings (see :func:`check_numerics`)."""
+    if model == "moving-force":
+        train, profiles = train.as_moving_forces(), None
+    speeds = np.asarray(speeds, float)
+    lam = _shortest_wavelength(profiles)
+    dts = np.array([auto_time_step(bridge, train, v, lam, steps_per_period, integrator)
+                    if time_step == "auto" else float(time_step) for v in speeds])
+    return dts, check_numerics(bridge, train, speeds, dts, lam, integrator, time_step == "auto")
 
 
 def _batches(profiles: Profiles, batch: int) -> list:

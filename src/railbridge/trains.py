@@ -36,7 +36,7 @@ NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str = ""
     count: Annotated[int, Field(ge=1)] = 1
     length: PositiveFloat
@@ -113,7 +113,7 @@ VehicleSpec = Annotated[MovingForceSpec | SprungMassSpec | RailVehicleSpec,
 class TrainSpec(BaseModel):
     """A train file: ``name`` and ``[[vehicles]]`` tables, front first."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str
     description: str = ""
     vehicles: list[VehicleSpec] = Field(min_length=1)

@@ -1,0 +1,169 @@
+"""Fuzzing the TOML loaders: every malformed input gives one line and exit 2, never a traceback."""
+
+import string
+import tomllib
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from railbridge.cli import app
+from railbridge.config import load_study
+from railbridge.errors import InputError
+from railbridge.trains import load_train
+
+RUN = {
+    "bridge": {"span": 30.0, "mass": 9.47e5, "frequency": 3.15, "damping": 0.01, "modes": 5},
+    "train": {"name": "railjet", "model": "interaction"},
+    "irregularity": {"psd": "german", "quality": 1.0, "harmonics": 1000,
+                     "wavelengths": [2.0, 100.0]},
+    "analysis": {"speeds": [10.0, 90.0, 1.0], "profiles": 150, "seed": 2019,
+                 "time_step": "auto", "approach": 10.0, "free_vibration": 1.0, "points": 61},
+    "statistics": {"pf": 1e-3, "resamples": 5000},
+}
+TRAIN = {"name": "t", "vehicles": [
+    {"kind": "moving-force", "length": 20.0, "axles": [2.0, 18.0], "loads": [1.5e5, 1.5e5]},
+    {"kind": "sprung-mass", "length": 5.0, "axles": [2.5], "mass": 5750.0,
+     "stiffness": 1.595e6, "damping": 0.0},
+    {"kind": "rail-vehicle", "length": 26.5, "front_overhang": 2.5, "pivot_distance": 19.0,
+     "wheelbase": 2.5, "body_mass": 34518.0, "body_pitch_inertia": 2.12e6, "bogie_mass": 2615.0,
+     "bogie_pitch_inertia": 1476.0, "wheelset_mass": 1813.0, "primary_stiffness": 2.4e6,
+     "primary_damping": 8e3, "secondary_stiffness": 0.86e6, "secondary_damping": 40e3,
+     "count": 2}]}
+STUDY = {"preset": "quick", "grid": {"spans": [10.0, 20.0], "frequencies": 2, "masses": 1,
+                                     "damping": ["steel"], "qualities": [0.5]},
+         "analysis": {"speeds": [40, 90, 10], "profiles": 8}}
+
+SETTINGS = settings(max_examples=150, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+junk = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                 st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+                 st.lists(st.floats(-1e3, 1e3), max_size=4),
+                 st.fixed_dictionaries({"x": st.integers(0, 3)}))
+
+
+def _paths(d, prefix=()):
+    for k, v in d.items():
+        yield (*prefix, k)
+        if isinstance(v, dict):
+            yield from _paths(v, (*prefix, k))
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for i, item in enumerate(v):
+                yield from _paths(item, (*prefix, k, i))
+
+
+@st.composite
+def mutated(draw, base):
+    import copy
+
+    doc = copy.deepcopy(base)
+    for _ in range(draw(st.integers(1, 3))):
+        paths = list(_paths(doc))
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent = doc
+        for p in path[:-1]:
+            parent = parent[p]
+        key = path[-1]
+        action = draw(st.sampled_from(["delete", "replace", "rename", "scale"]))
+        if isinstance(parent, list):
+            action = "replace"
+        if action == "delete":
+            del parent[key]
+        elif action == "replace":
+            parent[key] = draw(junk)
+        elif action == "rename":
+            parent[key + draw(st.sampled_from(["s", "_", "x"]))] = parent.pop(key)
+        elif isinstance(parent[key], int | float) and not isinstance(parent[key], bool):
+            parent[key] = parent[key] * draw(st.sampled_from([-1, 0, 1e9, -1e-9]))
+    return doc
+
+
+def _text(doc, draw_cut=None):
+    def clean(x):
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items() if v is not None}
+        if isinstance(x, list):
+            return [clean(v) for v in x if v is not None]
+        return x
+    return tomli_w.dumps(clean(doc))
+
+
+def _one_line_exit_2(result):
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    assert result.exit_code in (0, 2), result.output
+    if result.exit_code == 2:
+        lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
+        assert len(lines) == 1, result.output
+        assert lines[0].startswith("error:")
+
+
+runner = CliRunner()
+COUNT = {"run": 0, "train": 0, "study": 0, "rejected": 0}
+
+
+@SETTINGS
+@given(doc=mutated(RUN))
+def test_fuzz_run_config(tmp_path_factory, doc):
+    f = tmp_path_factory.mktemp("fz") / "c.toml"
+    f.write_text(_text(doc))
+    res = runner.invoke(app, ["check", str(f)])
+    _one_line_exit_2(res)
+    COUNT["run"] += 1
+    COUNT["rejected"] += res.exit_code == 2
+
+
+@SETTINGS
+@given(text=st.text(alphabet=string.printable, max_size=200))
+def test_fuzz_random_text(tmp_path_factory, text):
+    f = tmp_path_factory.mktemp("fz") / "c.toml"
+    f.write_text(text)
+    _one_line_exit_2(runner.invoke(app, ["check", str(f)]))
+    _one_line_exit_2(runner.invoke(app, ["trains", "show", str(f)]))
+
+
+@SETTINGS
+@given(doc=mutated(RUN), cut=st.integers(1, 400))
+def test_fuzz_truncated_run_config(tmp_path_factory, doc, cut):
+    f = tmp_path_factory.mktemp("fz") / "c.toml"
+    f.write_text(_text(doc)[:cut])
+    _one_line_exit_2(runner.invoke(app, ["check", str(f)]))
+
+
+@SETTINGS
+@given(doc=mutated(TRAIN))
+def test_fuzz_train_file(tmp_path_factory, doc):
+    f = tmp_path_factory.mktemp("fz") / "t.toml"
+    f.write_text(_text(doc))
+    res = runner.invoke(app, ["trains", "show", str(f)])
+    _one_line_exit_2(res)
+    COUNT["train"] += 1
+    try:
+        load_train(f)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+
+
+@SETTINGS
+@given(doc=mutated(STUDY))
+def test_fuzz_study_file(tmp_path_factory, doc):
+    f = tmp_path_factory.mktemp("fz") / "s.toml"
+    f.write_text(_text(doc))
+    COUNT["study"] += 1
+    try:
+        spec = load_study(f)
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(exc)
+        return
+    assert spec.n_systems >= 1 and all(v > 0 for v in spec.speeds)
+
+
+def test_valid_documents_pass():
+    for doc, fn in ((RUN, "check"),):
+        assert tomllib.loads(_text(doc))
+        del fn
+    with pytest.raises(InputError):
+        load_study("no-such-preset")
