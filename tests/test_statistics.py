@@ -108,3 +108,13 @@ def test_chi_sls_hand_values():
     # The log-normal quantile agrees with scipy's for the matched distribution.
     dist = scipy.stats.lognorm(np.sqrt(s2), scale=np.exp(m))
     assert chi_sls_lognormal(mu, sd) == pytest.approx(dist.isf(1e-3), rel=1e-9)
+
+
+def test_gev_fit_on_badly_scaled_data():
+    # Peak deflections: location 5e-3 m, scale 1e-4 m. A plain scipy fit can stall here.
+    rng = np.random.default_rng(17)
+    x = scipy.stats.genextreme.rvs(0.1, loc=5e-3, scale=1e-4, size=(1, 1000), random_state=rng)
+    f = fit_distributions(_peaks(x))
+    c, loc, scale = f.params.sel(distribution="gev").values[0]
+    assert (c, loc, scale) == pytest.approx((0.1, 5e-3, 1e-4), rel=0.1, abs=0.05)
+    assert bool(f.accepted.sel(distribution="gev")[0])

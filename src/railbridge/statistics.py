@@ -283,7 +283,16 @@ def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
             xs = x[s]
             if xs.size < 8 or np.ptp(xs) == 0:
                 continue
-            pr = dist.fit(xs, **fixed)
+            if name == "gev":
+                # Fit standardised data: scipy's optimiser struggles with a scale of
+                # 1e-4 m around a location of 5e-3 m; shape is scale-free.
+                # Keep whichever of the two fits has the higher likelihood.
+                mu, sd = xs.mean(), xs.std()
+                c, loc, scale = dist.fit((xs - mu) / sd)
+                cands = [(c, mu + sd * loc, sd * scale), dist.fit(xs)]
+                pr = max(cands, key=lambda q: np.sum(dist.logpdf(xs, *q)))
+            else:
+                pr = dist.fit(xs, **fixed)
             params[i, s, :len(pr)] = pr
             stat[i, s], pval[i, s] = chi_square_test(xs, dist, pr, len(pr) - len(fixed))
     accepted = pval >= alpha
