@@ -278,8 +278,9 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
         for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
             z = ds[f"chi_sls_{q}"].max(("speed",)).values  # (span, f, mass, damping, quality)
             x = np.broadcast_to(ec[:, :, None, None, None], z.shape)
-            ax.scatter(x.ravel(), z.ravel(), s=6, alpha=0.6, c=np.broadcast_to(
+            sc = ax.scatter(x.ravel(), z.ravel(), s=8, alpha=0.7, c=np.broadcast_to(
                 spans[:, None, None, None, None], z.shape).ravel(), cmap="viridis")
+            fig.colorbar(sc, ax=ax, label="span L [m]")
             lo = np.nanmin([np.nanmin(x), np.nanmin(z)])
             hi = np.nanmax([np.nanmax(x), np.nanmax(z)])
             ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="χ_SLS = χ_EC")
