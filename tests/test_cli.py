@@ -177,3 +177,20 @@ def test_adaptive_profiles(tmp_path):
     a = xr.open_zarr(out / "results.zarr").peak_acceleration.values
     b = xr.open_zarr(out2 / "results.zarr").peak_acceleration.values
     np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+def test_run_with_time_histories(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--history", "70",
+                              "--history-profiles", "2"])
+    assert res.exit_code == 0, res.output
+    th = xr.open_zarr(out / "histories.zarr", group="v70")
+    assert th.deflection.dims == ("time", "x", "profile")
+    assert th.sizes["profile"] == 3 and th.sizes["x"] == 3
+    assert th.deflection.attrs["units"] == "m"
+    # The histories' peaks at midspan stay below the run's peaks over the whole span.
+    ds = xr.open_zarr(out / "results.zarr")
+    peak = float(np.abs(th.deflection.sel(profile=-1)).max())
+    assert peak <= float(ds.reference_peak_deflection.sel(speed=70.0)) * (1 + 1e-9)

@@ -45,6 +45,11 @@ def run(
                                                   "paper's case study).")] = None,
     outdir: Annotated[Path, typer.Option("-o", "--outdir", help="Output folder.")] = Path("out"),
     workers: Annotated[int | None, typer.Option(help="Threads (default: all cores).")] = None,
+    history: Annotated[list[float] | None, typer.Option(
+        "--history", help="Also write time histories at this speed [m/s] (repeatable) to "
+        "OUTDIR/histories.zarr (group v<speed>).")] = None,
+    history_profiles: Annotated[int, typer.Option(min=0, help="Profiles in the histories "
+                                                  "(besides the reference).")] = 5,
 ) -> None:
     """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
     statistics.csv, config.toml and figures in OUTDIR."""
@@ -88,6 +93,32 @@ def run(
             return
     _write_outputs(ds, resolved, outdir, st.pf, st.resamples, st.acceleration_limit,
                    st.significance, an.seed)
+    if history:
+        _write_histories(bridge, train, profiles, history, history_profiles, kwargs, outdir,
+                         an.seed, cfg.irregularity.harmonics)
+
+
+def _write_histories(bridge, train, profiles, speeds, n_prof, kwargs, outdir: Path, seed: int,
+                     harmonics: int) -> None:
+    """Deflection and acceleration histories at L/4, L/2, 3L/4 for a few profiles."""
+    import warnings as _w
+
+    from .irregularity import HarmonicProfiles, Spectrum, harmonic_profiles
+    from .simulate import time_history
+
+    if isinstance(profiles, Spectrum):
+        profiles = harmonic_profiles(profiles, n_prof, harmonics, seed)  # the run's first profiles
+    elif isinstance(profiles, HarmonicProfiles):
+        profiles = HarmonicProfiles(profiles.omega, profiles.amplitude, profiles.phase[:n_prof])
+    kw = {k: v for k, v in kwargs.items() if k != "points"}
+    path = outdir / "histories.zarr"
+    for v in speeds:
+        th = time_history(bridge, train, float(v), profiles,
+                          points=[bridge.span / 4, bridge.span / 2, 3 * bridge.span / 4], **kw)
+        with _w.catch_warnings():
+            _w.simplefilter("ignore", UserWarning)
+            th.to_zarr(path, group=f"v{float(v):g}", mode="a" if path.exists() else "w")
+    console.print(f"wrote {path} (groups {', '.join(f'v{float(v):g}' for v in speeds)})")
 
 
 def _write_outputs(ds, resolved: dict, outdir: Path, pf: float, resamples: int,

@@ -20,6 +20,13 @@ Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
+def _speed_triple(v: Any) -> Any:
+    """A list of three numbers is ``[start, stop, step]``; anything else is a speed list."""
+    if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
+        return tuple(v)
+    return v
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -96,9 +103,7 @@ class AnalysisConfig(_Strict):
     @field_validator("speeds", mode="before")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
-        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
-            return tuple(v)
-        return v
+        return _speed_triple(v)
 
     def speed_values(self) -> list[float]:
         """The speeds [m/s]: ``[start, stop, step]`` inclusive of stop."""
@@ -292,9 +297,7 @@ class StudyAnalysisConfig(_Strict):
     @field_validator("speeds", mode="before")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
-        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
-            return tuple(v)
-        return v
+        return _speed_triple(v)
 
 
 class StudyConfig(_Strict):
