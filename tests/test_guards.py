@@ -1,0 +1,48 @@
+"""Numerical guards: divergence, time steps too coarse, modes that cannot represent the excitation."""
+
+import json
+
+import numpy as np
+import pytest
+
+from railbridge import kernel
+from railbridge.bridge import Bridge
+from railbridge.errors import InputError, NumericalError
+from railbridge.irregularity import german_spectrum, harmonic_profiles
+from railbridge.simulate import RailbridgeWarning, simulate
+from railbridge.system import build_system, initial_state, integrate_numpy, wheel_input
+from railbridge.trains import Train, get_train
+
+
+@pytest.mark.parametrize("integrate", [kernel.integrate, integrate_numpy])
+def test_non_finite_state_stops_with_system_and_speed(case_bridge, integrate):
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 2, 100, 1)
+    sys = build_system(case_bridge, train, 60.0, 2e-3, 2.0, 0.1)
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
+    u, v, a, start = initial_state(sys, prof, ex)
+    u = u.copy()
+    u[0, 1] = np.nan
+    with pytest.raises(NumericalError, match=r"L = 30 m, v = 60 m/s"):
+        integrate(sys, ex, (u, v, a, start), np.linspace(0, 30, 5))
+
+
+def test_time_step_too_coarse_is_refused(case_bridge, railjet):
+    with pytest.raises(InputError, match="steps per period of the fastest vibration"):
+        simulate(case_bridge, railjet, [50.0], None, time_step=0.01)
+
+
+def test_coarse_but_usable_time_step_warns_and_is_recorded(case_bridge, railjet):
+    with pytest.warns(RailbridgeWarning, match="steps per period"):
+        ds = simulate(case_bridge, railjet, [50.0], None, time_step=1e-3)
+    notes = json.loads(ds.attrs["warnings"])
+    assert any("steps per period" in n for n in notes)
+
+
+def test_too_few_modes_warn(railjet):
+    bridge = Bridge(30.0, 9.47e5, 3.15, 0.01, 2)  # 2 modes: up to 12.6 Hz
+    prof = harmonic_profiles(german_spectrum(1.0), 1, 50, 1)
+    with pytest.warns(RailbridgeWarning, match="consider more modes"):
+        ds = simulate(bridge, railjet, [80.0], prof)
+    notes = json.loads(ds.attrs["warnings"])
+    assert any("30 Hz" in n for n in notes) and any("excites up to" in n for n in notes)
