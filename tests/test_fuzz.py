@@ -1,5 +1,6 @@
 """Fuzzing the TOML loaders: every malformed input gives one line and exit 2, never a traceback."""
 
+import os
 import string
 import tomllib
 
@@ -36,7 +37,9 @@ STUDY = {"preset": "quick", "grid": {"spans": [10.0, 20.0], "frequencies": 2, "m
                                      "damping": ["steel"], "qualities": [0.5]},
          "analysis": {"speeds": [40, 90, 10], "profiles": 8}}
 
-SETTINGS = settings(max_examples=150, deadline=None,
+# Deterministic in CI (a fixed set of examples), exploring new ones on developers' machines.
+SETTINGS = settings(max_examples=int(os.environ.get("RAILBRIDGE_FUZZ_EXAMPLES", "150")),
+                    deadline=None, derandomize=os.environ.get("CI") == "true",
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 junk = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
                  st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),

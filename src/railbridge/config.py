@@ -18,6 +18,11 @@ __all__ = ["RunConfig", "load_config", "config_from_dict"]
 
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+#: Physical ranges: outside them a run is meaningless or would not finish.
+Speed = Annotated[float, Field(ge=0.1, le=250.0, allow_inf_nan=False)]  # m/s
+Span = Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)]  # m
+Frequency = Annotated[float, Field(gt=0.0, le=200.0, allow_inf_nan=False)]  # Hz
+Wavelength = Annotated[float, Field(ge=0.01, le=10000.0, allow_inf_nan=False)]  # m
 
 
 def _speed_triple(v: Any) -> Any:
@@ -34,9 +39,9 @@ class _Strict(BaseModel):
 class BridgeConfig(_Strict):
     """``[bridge]``: span [m], mass [kg], frequency [Hz], damping [-], modes."""
 
-    span: Pos = 30.0
+    span: Span = 30.0
     mass: Pos = 9.47e5
-    frequency: Pos = 3.15
+    frequency: Frequency = 3.15
     damping: Annotated[float, Field(ge=0, lt=1)] = 0.01
     modes: Annotated[int, Field(ge=1, le=50)] = 5
 
@@ -62,7 +67,7 @@ class IrregularityConfig(_Strict):
     quality: float | None = None
     amplitude: float | None = None
     harmonics: Annotated[int, Field(ge=1, le=100000)] = 1000
-    wavelengths: tuple[Pos, Pos] | None = None
+    wavelengths: tuple[Wavelength, Wavelength] | None = None
     profile_file: str | None = None
     interpolation: Literal["linear", "cubic"] = "cubic"
 
@@ -87,7 +92,7 @@ class IrregularityConfig(_Strict):
 class AnalysisConfig(_Strict):
     """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
 
-    speeds: tuple[Pos, Pos, Pos] | list[Pos] = (10.0, 90.0, 1.0)
+    speeds: tuple[Speed, Speed, Pos] | Annotated[list[Speed], Field(min_length=1)] = (10.0, 90.0, 1.0)
     profiles: Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"] = 150
     max_profiles: Annotated[int, Field(ge=4, le=1_000_000)] = 1000
     batch_profiles: Annotated[int, Field(ge=4, le=100_000)] = 50
@@ -96,8 +101,8 @@ class AnalysisConfig(_Strict):
     time_step: Literal["auto"] | Pos = "auto"
     steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
     integrator: Literal["newmark", "exact-modal"] = "newmark"
-    approach: NonNeg = 10.0
-    free_vibration: NonNeg = 1.0
+    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False)] = 10.0
+    free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False)] = 1.0
     points: Annotated[int, Field(ge=2, le=10001)] = 61
 
     @field_validator("speeds", mode="before")
@@ -113,7 +118,12 @@ class AnalysisConfig(_Strict):
             if stop < start:
                 raise InputError("analysis.speeds: stop must be >= start [m/s]")
             n = int(round((stop - start) / step)) + 1
-            return [round(start + k * step, 10) for k in range(n) if start + k * step <= stop + 1e-9]
+            if n > 10000:
+                raise InputError(f"analysis.speeds: {n} speeds from [start, stop, step] = {list(s)}; "
+                                 "at most 10000 [m/s]")
+            # 12 significant digits drop the float noise of start + k step (10 + 0.1 k ...).
+            return [float(f"{start + k * step:.12g}") for k in range(n)
+                    if start + k * step <= stop + 1e-9 * max(1.0, abs(stop))]
         return list(s)
 
 
@@ -257,8 +267,8 @@ def _kwargs(cfg: RunConfig) -> dict:
 class GridConfig(_Strict):
     """``[grid]`` of a study: spans [m], frequencies, masses, damping laws, qualities."""
 
-    spans: list[Pos] | tuple[Pos, Pos, Pos] | None = None
-    frequencies: Annotated[int, Field(ge=1, le=1000)] | list[Pos] | None = None
+    spans: Annotated[list[Span], Field(min_length=1)] | None = None
+    frequencies: Annotated[int, Field(ge=1, le=1000)] | list[Frequency] | None = None
     masses: Annotated[int, Field(ge=1, le=1000)] | None = None
     mass_per_length_min: tuple[float, float] | None = None
     mass_per_length_max: tuple[float, float] | None = None
@@ -284,7 +294,7 @@ class GridConfig(_Strict):
 class StudyAnalysisConfig(_Strict):
     """``[analysis]`` of a study."""
 
-    speeds: tuple[Pos, Pos, Pos] | list[Pos] | None = None
+    speeds: tuple[Speed, Speed, Pos] | Annotated[list[Speed], Field(min_length=1)] | None = None
     profiles: Annotated[int, Field(ge=2, le=1_000_000)] | None = None
     seed: Annotated[int, Field(ge=0)] | None = None
     modes: Annotated[int, Field(ge=1, le=50)] | None = None
