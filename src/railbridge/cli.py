@@ -203,7 +203,8 @@ def _print_summary(ds, info: dict | None = None) -> None:
     if not info or not has:
         return
     t2 = Table(title="amplification factors (maximum over speeds)")
-    for col in ("quantity", "max mean χ", "max std χ", "χ_SLS", "χ_EC = 1 + φ", "1 + φ/2"):
+    t2.add_column("quantity", no_wrap=True, min_width=12)
+    for col in ("max mean χ", "max std χ", "χ_SLS", "χ_EC = 1 + φ", "1 + φ/2"):
         t2.add_column(col)
     for q in ("deflection", "acceleration"):
         t2.add_row(q, f"{info[f'max_mean_amplification_{q}']:.3f} "
@@ -559,6 +560,9 @@ def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
     state = "complete" if st["complete"] else "incomplete"
     console.print(f"{store}: {st['done']} done, {st['remaining']} remaining, "
                   f"{st['failed']} failed of {st['total']} systems ({state})")
+    if st.get("with_warnings"):
+        console.print(f"{st['with_warnings']} system(s) carry numerical warnings (the store's "
+                      f"'warnings' variable)")
     if st["remaining"] and st["done"]:
         console.print(f"ETA: {format_seconds(st['eta_seconds_one_worker'])} on one worker, "
                       f"{format_seconds(st['eta_seconds_one_worker'] / (os.cpu_count() or 1))} "

@@ -124,6 +124,8 @@ def _heartbeat(lock: Path, stop) -> None:
 #: Version of the store layout; a store of another format is refused.
 STORE_FORMAT = 1
 GRID_DIMS = ("span", "frequency", "mass", "damping", "quality")
+#: Room for a system's numerical warnings (JSON list) in the store.
+WARNING_CHARS = 1000
 
 
 @dataclass(frozen=True)
@@ -341,6 +343,7 @@ def _template(spec: StudySpec) -> xr.Dataset:
         for name in _PEAK_VARS:
             data[name] = ((*g, "speed", "profile"),
                           da.full((*shape, ns, npf), np.nan, chunks=(*chunks1, ns, npf)))
+    data["warnings"] = (g, da.full(shape, "", dtype=f"<U{WARNING_CHARS}", chunks=chunks1))
     data["done"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
     data["failed"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
     data["task_seconds"] = (g, da.full(shape, np.nan, chunks=chunks1))
@@ -406,6 +409,9 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     if spec.store_peaks:
         for name in _PEAK_VARS:
             out[name] = ds[name]
+    note = ds.attrs.get("warnings", "[]")
+    note = note if len(note) <= WARNING_CHARS else note[:WARNING_CHARS - 5] + '..."]'
+    out["warnings"] = xr.DataArray(np.array(note, dtype=f"<U{WARNING_CHARS}"))
     res = xr.Dataset(out).drop_vars([c for c in ("profile", "speed", "slope_limit")
                                      if c in xr.Dataset(out).coords])
     return res.expand_dims({d: 1 for d in GRID_DIMS})
@@ -599,7 +605,7 @@ def verify_store(path: str | Path) -> dict:
     done = ds["done"].values.astype(bool)
     problems: list[str] = []
     names = [n for n in ds.data_vars if set(GRID_DIMS) <= set(ds[n].dims)
-             and n not in ("done", "failed", "task_seconds")]
+             and n not in ("done", "failed", "task_seconds", "warnings")]
     for idx in np.argwhere(done):
         sel = dict(zip(GRID_DIMS, (int(i) for i in idx), strict=True))
         label = (f"span {float(ds.span[sel['span']]):g} m, frequency {sel['frequency']}, "
@@ -631,7 +637,9 @@ def study_status(path: str | Path) -> dict:
     return {"done": n_done, "remaining": total - n_done, "total": total, "failed": failed,
             "complete": bool(done.all()),
             "mean_seconds_per_system": mean,
-            "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan")}
+            "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan"),
+            "with_warnings": int(sum(1 for w in np.ravel(ds["warnings"].values)
+                                     if w not in ("", "[]"))) if "warnings" in ds else 0}
 
 
 # --------------------------------------------------------------------------------------
