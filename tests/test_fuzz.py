@@ -4,7 +4,6 @@ import os
 import string
 import tomllib
 
-import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -105,7 +104,6 @@ def _one_line_exit_2(result):
 
 
 runner = CliRunner()
-COUNT = {"run": 0, "train": 0, "study": 0, "rejected": 0}
 
 
 @SETTINGS
@@ -113,10 +111,7 @@ COUNT = {"run": 0, "train": 0, "study": 0, "rejected": 0}
 def test_fuzz_run_config(tmp_path_factory, doc):
     f = tmp_path_factory.mktemp("fz") / "c.toml"
     f.write_text(_text(doc))
-    res = runner.invoke(app, ["check", str(f)])
-    _one_line_exit_2(res)
-    COUNT["run"] += 1
-    COUNT["rejected"] += res.exit_code == 2
+    _one_line_exit_2(runner.invoke(app, ["check", str(f)]))
 
 
 @SETTINGS
@@ -143,7 +138,6 @@ def test_fuzz_train_file(tmp_path_factory, doc):
     f.write_text(_text(doc))
     res = runner.invoke(app, ["trains", "show", str(f)])
     _one_line_exit_2(res)
-    COUNT["train"] += 1
     try:
         load_train(f)
     except InputError as exc:
@@ -155,7 +149,6 @@ def test_fuzz_train_file(tmp_path_factory, doc):
 def test_fuzz_study_file(tmp_path_factory, doc):
     f = tmp_path_factory.mktemp("fz") / "s.toml"
     f.write_text(_text(doc))
-    COUNT["study"] += 1
     try:
         spec = load_study(f)
     except InputError as exc:
@@ -164,9 +157,12 @@ def test_fuzz_study_file(tmp_path_factory, doc):
     assert spec.n_systems >= 1 and all(v > 0 for v in spec.speeds)
 
 
-def test_valid_documents_pass():
-    for doc, fn in ((RUN, "check"),):
-        assert tomllib.loads(_text(doc))
-        del fn
-    with pytest.raises(InputError):
-        load_study("no-such-preset")
+def test_unmutated_documents_are_valid(tmp_path):
+    # The fuzzers start from valid documents: make sure they are.
+    (tmp_path / "c.toml").write_text(_text(RUN))
+    assert runner.invoke(app, ["check", str(tmp_path / "c.toml")]).exit_code == 0
+    (tmp_path / "t.toml").write_text(_text(TRAIN))
+    assert len(load_train(tmp_path / "t.toml").vehicles) == 4
+    (tmp_path / "s.toml").write_text(_text(STUDY))
+    assert load_study(tmp_path / "s.toml").n_systems == 4
+    assert tomllib.loads(_text(RUN))["bridge"]["span"] == 30.0

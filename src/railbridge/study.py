@@ -680,7 +680,6 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
 
     train = get_train(spec.train)
     rates, setups, inits = [], [], []
-    kernel.integrate  # noqa: B018 - compiled on first use below
     for span in sorted({min(spec.spans), max(spec.spans)}):
         s = next(x for x in sy if x.span == span)
         bridge = s.bridge(spec.modes)
