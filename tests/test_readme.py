@@ -1,0 +1,30 @@
+"""The README's TOML examples are valid (keeps the README true)."""
+
+import re
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from railbridge.cli import app
+from railbridge.config import load_study
+from railbridge.trains import load_train
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _blocks():
+    return re.findall(r"```toml\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_readme_toml_examples_are_valid(tmp_path):
+    blocks = _blocks()
+    assert len(blocks) == 3
+    run, train, study = blocks
+    (tmp_path / "run.toml").write_text(run)
+    res = CliRunner().invoke(app, ["check", str(tmp_path / "run.toml")])
+    assert res.exit_code == 0, res.output
+    (tmp_path / "train.toml").write_text(train)
+    assert len(load_train(tmp_path / "train.toml").vehicles) == 8
+    (tmp_path / "study.toml").write_text(study)
+    spec = load_study(tmp_path / "study.toml")
+    assert spec.spans == (10.0, 12.5, 15.0, 17.5, 20.0) and spec.integrator == "exact-modal"
