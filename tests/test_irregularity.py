@@ -77,3 +77,38 @@ def test_csv_profile(tmp_path):
         read_profile_csv(bad)
     with pytest.raises(InputError, match="not found"):
         read_profile_csv(tmp_path / "missing.csv")
+
+
+def _german_integral(om, qr):
+    # S = Qr Wc^2 / ((Wr^2 + W^2)(Wc^2 + W^2)) = Qr Wc^2/(Wc^2 - Wr^2) [1/(Wr^2+W^2) - 1/(Wc^2+W^2)]
+    wc, wr = 0.8246, 0.0206
+    return qr * wc**2 / (wc**2 - wr**2) * (np.arctan(om / wr) / wr - np.arctan(om / wc) / wc)
+
+
+def _fra_integral(om, av):
+    # S = k Av Wc^2 / (W^2 (W^2 + Wc^2)) = k Av [1/W^2 - 1/(W^2 + Wc^2)]
+    wc = 0.8245
+    return 0.25 * av * (-1.0 / om - np.arctan(om / wc) / wc)
+
+
+@pytest.mark.parametrize("quality", [0.0, 0.5, 1.0])
+def test_german_variance_matches_closed_form_integral(quality):
+    spec = german_spectrum(quality)
+    lo, hi = spec.band
+    qr = 5.923e-7 + quality * (15.861e-7 - 5.923e-7)
+    exact = (_german_integral(hi, qr) - _german_integral(lo, qr)) / (2 * math.pi)
+    assert spec.variance() == pytest.approx(exact, rel=1e-6)  # trapezoid on 2e5 points
+
+
+@pytest.mark.parametrize("track_class", [1, 4, 6])
+def test_fra_variance_matches_closed_form_and_profiles(track_class):
+    spec = fra_spectrum(track_class)
+    lo, hi = spec.band
+    av = {1: 1.2107, 4: 0.5376, 6: 0.0339}[track_class] * 1e-4
+    exact = _fra_integral(hi, av) - _fra_integral(lo, av)
+    assert spec.variance() == pytest.approx(exact, rel=1e-4)
+    # Sampled profiles carry that variance (the harmonic sum is a J-point quadrature
+    # of the steep 1/Omega^4 spectrum: within 5 % for J = 4000 over 3000 m).
+    prof = harmonic_profiles(spec, 40, 4000, seed=3)
+    std = profile_std(prof, length=3000.0, step=0.2).mean()
+    assert std == pytest.approx(math.sqrt(exact), rel=0.05)

@@ -18,7 +18,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Bridge", "bending_stiffness"]
+__all__ = ["Bridge", "bending_stiffness", "sine_modes"]
+
+
+def sine_modes(x: np.ndarray, span: float, modes: int, derivative: int = 0) -> np.ndarray:
+    """``sin(n pi x / L)``, n = 1..modes, or its x-derivatives; 0 outside ``[0, L]``.
+
+    Returns an array of shape ``x.shape + (modes,)`` in units of 1/m^derivative.
+    """
+    x = np.asarray(x, float)
+    k = np.arange(1, modes + 1) * math.pi / span
+    arg = x[..., None] * k
+    if derivative == 0:
+        out = np.sin(arg)
+    elif derivative == 1:
+        out = k * np.cos(arg)
+    elif derivative == 2:
+        out = -(k**2) * np.sin(arg)
+    else:
+        raise ValueError("derivative must be 0, 1 or 2")
+    inside = (x >= 0.0) & (x <= span)
+    return np.where(inside[..., None], out, 0.0)
 
 
 def bending_stiffness(span: float, mass: float, frequency: float) -> float:
@@ -136,16 +156,4 @@ class Bridge:
         numpy.ndarray
             Array of shape ``x.shape + (N,)``.
         """
-        x = np.asarray(x, dtype=float)
-        k = self.mode_numbers * math.pi / self.span
-        arg = x[..., None] * k
-        if derivative == 0:
-            out = np.sin(arg)
-        elif derivative == 1:
-            out = k * np.cos(arg)
-        elif derivative == 2:
-            out = -(k**2) * np.sin(arg)
-        else:
-            raise ValueError("derivative must be 0, 1 or 2")
-        inside = (x >= 0.0) & (x <= self.span)
-        return np.where(inside[..., None], out, 0.0)
+        return sine_modes(x, self.span, self.modes, derivative)

@@ -60,7 +60,7 @@ def run(
         cfg = load_config(config)
         bridge, train, profiles, speeds, kwargs = build_run(cfg)
     except InputError as exc:
-        _fail(_with_source(str(exc), config))
+        _fail(str(exc.located(config)))
         return
     resolved = cfg.resolved()
     an, st = cfg.analysis, cfg.statistics
@@ -85,8 +85,11 @@ def run(
                 from .simulate import simulate
                 ds = simulate(bridge, train, speeds, profiles, workers=workers,
                               progress=lambda f: bar.update(task, completed=f), **kwargs)
-        except (ValueError, InputError) as exc:
-            _fail(_with_source(str(exc), config))
+        except InputError as exc:
+            _fail(str(exc.located(config)))
+            return
+        except ValueError as exc:
+            _fail(str(exc))
             return
         except NumericalError as exc:
             _fail(str(exc))
@@ -222,7 +225,22 @@ def _print_summary(ds, info: dict | None = None) -> None:
                       f"(design value max {info['design_acceleration_max']:.3g} m/s²)")
 
 
-def _open_results(path: Path):
+def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str):
+    """Stored run results and the folder for what a study of them writes.
+
+    Fails with one line if the store is missing or unreadable or holds fewer than
+    ``min_profiles`` profiles; the folder defaults to the run's output folder.
+    """
+    ds = _read_results(path)
+    if ds.sizes["profile"] < min_profiles:
+        _fail(f"{path}: {study} needs at least {min_profiles} profiles, found "
+              f"{ds.sizes['profile']}")
+    out = outdir or (path if path.suffix != ".zarr" else path.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    return ds, out
+
+
+def _read_results(path: Path):
     import xarray as xr
 
     store = path / "results.zarr" if (path / "results.zarr").exists() else path
@@ -256,11 +274,7 @@ def bootstrap(
 
     if quantity not in ("deflection", "acceleration"):
         _fail(f"--quantity: must be 'deflection' or 'acceleration', got {quantity!r}")
-    ds = _open_results(results)
-    if ds.sizes["profile"] < 4:
-        _fail(f"{results}: the bootstrap needs at least 4 profiles, found {ds.sizes['profile']}")
-    out = outdir or (results if results.suffix != ".zarr" else results.parent)
-    out.mkdir(parents=True, exist_ok=True)
+    ds, out = _open_results(results, outdir, 4, "the bootstrap")
     peaks = ds[f"peak_{quantity}"]
     bs = run_bootstrap(peaks, resamples=resamples, seed=seed)
     cv = convergence(bs)
@@ -315,11 +329,7 @@ def fit(
     from .plots import plot_fit_histograms
     from .statistics import fit_distributions
 
-    ds = _open_results(results)
-    if ds.sizes["profile"] < 8:
-        _fail(f"{results}: fits need at least 8 profiles, found {ds.sizes['profile']}")
-    out = outdir or (results if results.suffix != ".zarr" else results.parent)
-    out.mkdir(parents=True, exist_ok=True)
+    ds, out = _open_results(results, outdir, 8, "fitting")
     fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
     table = Table(title=f"chi-square goodness of fit at {100 * significance:g} % "
                         f"({fits['deflection'].attrs['bins']} bins)")
@@ -631,18 +641,10 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
             time_steps(bridge, train, speeds, None if isinstance(profiles, Spectrum) else profiles,
                        kw["time_step"], kw["steps_per_period"], kw["integrator"], kw["model"])
     except InputError as exc:
-        _fail(_with_source(str(exc), config))
+        _fail(str(exc.located(config)))
     for w in caught:
         console.print(f"warning: {escape(str(w.message))}", highlight=False)
     console.print(f"{config or 'default configuration'}: ok")
-
-
-def _with_source(msg: str, config: Path | None) -> str:
-    """Prefix the config file name where the message does not name a file yet."""
-    if config is None or msg.startswith(str(config)) or ".toml:" in msg.split(" ")[0] \
-            or ".csv" in msg.split(" ")[0]:
-        return msg
-    return f"{config}: {msg}"
 
 
 @app.command()

@@ -177,7 +177,7 @@ def config_from_dict(data: dict, source: str = "config") -> RunConfig:
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
-        raise InputError(format_validation_error(exc, source, _KEYS)) from None
+        raise InputError(format_validation_error(exc, _KEYS), source) from None
 
 
 def load_config(path: str | Path | None) -> RunConfig:
@@ -188,13 +188,13 @@ def load_config(path: str | Path | None) -> RunConfig:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise InputError(f"{path}: config file not found") from None
+        raise InputError("config file not found", path) from None
     except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+        raise InputError(f"cannot read ({exc.strerror})", path) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: malformed TOML: {exc}") from None
+        raise InputError(f"malformed TOML: {exc}", path) from None
     cfg = config_from_dict(data, str(path))
     base = path.parent
     # Relative file names are relative to the config file.
@@ -407,9 +407,12 @@ def load_study(name_or_path: str | Path):
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: malformed TOML: {exc}") from None
+        raise InputError(f"malformed TOML: {exc}", path) from None
     try:
         cfg = StudyConfig.model_validate(data)
     except ValidationError as exc:
-        raise InputError(format_validation_error(exc, str(path), _STUDY_KEYS)) from None
-    return cfg.to_spec()
+        raise InputError(format_validation_error(exc, _STUDY_KEYS), path) from None
+    try:
+        return cfg.to_spec()
+    except InputError as exc:
+        raise exc.located(path) from None

@@ -9,7 +9,26 @@ __all__ = ["InputError", "NumericalError", "format_validation_error", "model_key
 
 
 class InputError(ValueError):
-    """Bad input: the message is one line naming the file, the key and the problem."""
+    """Bad input: the message is one line naming the file, the key and the problem.
+
+    ``source`` is the file the input came from; code that reads a key without
+    knowing its file raises without one, and the caller who knows the file adds it
+    with :meth:`located`.
+    """
+
+    def __init__(self, message: str, source: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.source = str(source) if source is not None else None
+
+    def __str__(self) -> str:
+        return f"{self.source}: {self.message}" if self.source else self.message
+
+    def located(self, source: object | None) -> InputError:
+        """The same error attributed to ``source`` unless it already names a file."""
+        if self.source or source is None:
+            return self
+        return InputError(self.message, str(source))
 
 
 class NumericalError(RuntimeError):
@@ -43,8 +62,8 @@ def _suggest(key: str, choices: Iterable[str]) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def format_validation_error(exc: object, source: str = "", known_keys: Iterable[str] = ()) -> str:
-    """One line from a pydantic ``ValidationError``: ``source: key: problem``.
+def format_validation_error(exc: object, known_keys: Iterable[str] = ()) -> str:
+    """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
     ``known_keys`` feeds the "did you mean" suggestion for unknown keys.
     """
@@ -65,8 +84,7 @@ def format_validation_error(exc: object, source: str = "", known_keys: Iterable[
     if named and err["type"] != "extra_forbidden":
         msg = f"{msg} [{UNITS[named[-1]]}]"
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
-    prefix = f"{source}: " if source else ""
-    return f"{prefix}{loc}: {msg}{more}".replace("\n", " ")
+    return f"{loc}: {msg}{more}".replace("\n", " ")
 
 
 def model_keys(*models: type) -> set[str]:

@@ -24,7 +24,13 @@ import numba
 import numpy as np
 
 from .errors import NumericalError
-from .system import CoupledSystem, WheelInput, bridge_coefficients, divergence_limit
+from .system import (
+    CoupledSystem,
+    WheelInput,
+    bridge_coefficients,
+    divergence_limit,
+    empty_peaks,
+)
 
 __all__ = ["integrate"]
 
@@ -345,6 +351,7 @@ def _kernel(span, v, dt, n_steps, mb, omega, zeta, pm, bet, gam,
 
     return 0
 
+
 def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
               points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
     """Integrate all profiles of one speed with the compiled kernel.
@@ -385,15 +392,11 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     if not np.allclose(points + points[::-1], sys.span, rtol=0, atol=1e-9 * sys.span):
         raise ValueError("kernel evaluation points must be symmetric about midspan")
     shapes = np.ascontiguousarray(sys.mode_shapes(points))
-    out = {
-        "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
-        "deflection_point": np.zeros(P, np.int64), "acceleration_point": np.zeros(P, np.int64),
-        "deflection_step": np.zeros(P, np.int64), "acceleration_step": np.zeros(P, np.int64),
-    }
+    out = empty_peaks(P)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     pm, bet, gam = bridge_coefficients(sys)
-    bad = _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta, pm, bet, gam,
-            sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, start, sys.c00, sys.k00, dinv,
+    bad = _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta,
+            pm, bet, gam, sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, start, sys.c00, sys.k00, dinv,
             sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w,
             excitation.x_start, excitation.h, excitation.data, shapes,
             ub, vb, ab, uv, vv, av,

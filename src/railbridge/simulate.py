@@ -43,13 +43,22 @@ DEFAULT_FREE_VIBRATION = 1.0
 Profiles = HarmonicProfiles | TabulatedProfile | None
 
 
-def _grid_step(profiles: Profiles, shortest_wavelength: float | None) -> float:
+def _grid_step(profiles: Profiles) -> float:
+    """Spacing of the wheel-input grid [m]."""
     if isinstance(profiles, HarmonicProfiles):
         lam = 2 * math.pi / float(profiles.omega.max())
         return lam / 64.0  # linear interpolation error (Omega h)^2 / 8 = 0.12 % of r''
     if isinstance(profiles, TabulatedProfile):
         return float(min(0.01, np.diff(profiles.x).min() / 2))
     return 0.25
+
+
+def track_range(bridge: Bridge, train: Train, approach: float, advance: float) -> tuple[float, float]:
+    """Track positions the wheels reach [m]: from the last axle's start on the approach to
+    the exit of the bridge plus the longest vehicle and one step's ``advance`` [m]."""
+    axles = train.axle_positions
+    span_max = max(float(np.ptp(np.asarray(v.axles))) for v in train.vehicles)
+    return -(approach + axles[-1] - axles[0]) - 1.0, bridge.span + span_max + advance + 1.0
 
 
 def _shortest_wavelength(profiles: Profiles) -> float:
@@ -135,12 +144,8 @@ def simulate(
     x_pts = np.linspace(0.0, bridge.span, points)
     dts, notes = time_steps(bridge, run_train, speeds, run_profiles, time_step, steps_per_period,
                             integrator)
-    lam = _shortest_wavelength(run_profiles)
-    axles = run_train.axle_positions
-    span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
-    x_min = -(approach + axles[-1] - axles[0]) - 1.0
-    x_max = bridge.span + span_max + float(speeds.max() * dts.max()) + 1.0
-    h = _grid_step(run_profiles, lam)
+    x_min, x_max = track_range(bridge, run_train, approach, float(speeds.max() * dts.max()))
+    h = _grid_step(run_profiles)
     batches = _batches(run_profiles, batch)
     inputs = [wheel_input(b, x_min, x_max, h, reference=(k == 0)) for k, b in enumerate(batches)]
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
@@ -223,14 +228,18 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
 
 def time_steps(bridge: Bridge, train: Train, speeds, profiles: Profiles = None,
                time_step: float | str = "auto", steps_per_period: int | None = None,
-               integrator: str = "newmark", model: str = "interaction") -> tuple[np.ndarray, list]:
-    """The time step per speed [s] and the numerical warnings (see :func:`check_numerics`)."""
+               integrator: str = "newmark", model: str = "interaction",
+               check: bool = True) -> tuple[np.ndarray, list]:
+    """The time step per speed [s] and the numerical warnings (see :func:`check_numerics`;
+    ``check=False`` skips the checks and returns no warnings)."""
     if model == "moving-force":
         train, profiles = train.as_moving_forces(), None
     speeds = np.asarray(speeds, float)
     lam = _shortest_wavelength(profiles)
     dts = np.array([auto_time_step(bridge, train, v, lam, steps_per_period, integrator)
                     if time_step == "auto" else float(time_step) for v in speeds])
+    if not check:
+        return dts, []
     return dts, check_numerics(bridge, train, speeds, dts, lam, integrator, time_step == "auto")
 
 
@@ -304,15 +313,13 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
     """
     run_train = train.as_moving_forces() if model == "moving-force" else train
     run_profiles = None if model == "moving-force" else profiles
-    lam = _shortest_wavelength(run_profiles)
-    dt = (auto_time_step(bridge, run_train, speed, lam, steps_per_period, integrator)
-          if time_step == "auto" else float(time_step))
+    # Histories are for looking at a run as asked: the step is not second-guessed here.
+    dts, _ = time_steps(bridge, run_train, [speed], run_profiles, time_step, steps_per_period,
+                        integrator, check=False)
+    dt = float(dts[0])
     sys = build_system(bridge, run_train, speed, dt, approach, free_vibration, integrator)
-    axles = run_train.axle_positions
-    span_max = max(float(np.ptp(np.asarray(v.axles))) for v in run_train.vehicles)
-    ex: WheelInput = wheel_input(run_profiles, -(approach + axles[-1] - axles[0]) - 1.0,
-                                 bridge.span + span_max + speed * dt + 1.0,
-                                 _grid_step(run_profiles, lam))
+    ex: WheelInput = wheel_input(run_profiles, *track_range(bridge, run_train, approach, speed * dt),
+                                 _grid_step(run_profiles))
     state0 = initial_state(sys, run_profiles, ex)
     x = np.linspace(0, bridge.span, 5)[1:-1] if points is None else np.asarray(points, float)
     integrate = kernel.integrate if backend == "numba" else integrate_numpy

@@ -675,7 +675,7 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
             step_cache[key] = system_steps(spec, s)
         by_span[s.span] = by_span.get(s.span, 0) + step_cache[key]
     from . import kernel
-    from .simulate import _grid_step
+    from .simulate import _grid_step, track_range
     from .system import initial_state, wheel_input
 
     train = get_train(spec.train)
@@ -685,10 +685,8 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
         bridge = s.bridge(spec.modes)
         prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
                                  spec.harmonics, spec.seed)
-        axles = train.axle_positions
         t0 = time.perf_counter()
-        ex = wheel_input(prof, -(spec.approach + axles[-1] - axles[0]) - 1.0,
-                         span + 30.0, _grid_step(prof, spec.wavelengths[0]))
+        ex = wheel_input(prof, *track_range(bridge, train, spec.approach, 1.0), _grid_step(prof))
         setups.append(time.perf_counter() - t0)
         pts = np.linspace(0.0, span, spec.points)
         steps = seconds = 0.0

@@ -28,12 +28,13 @@ path it is tested against.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .bridge import Bridge
+from .bridge import Bridge, sine_modes
 from .irregularity import HarmonicProfiles, TabulatedProfile
 from .trains import Train
 from .vehicles import natural_frequencies
@@ -105,18 +106,17 @@ class CoupledSystem:
 
     def mode_shapes(self, x: np.ndarray, derivative: int = 0) -> np.ndarray:
         """Mode shapes (or derivatives) at ``x``, zero off the bridge, shape x.shape + (N,)."""
-        x = np.asarray(x, float)
-        k = np.arange(1, self.n_modes + 1) * math.pi / self.span
-        arg = x[..., None] * k
-        out = [np.sin(arg), k * np.cos(arg), -(k**2) * np.sin(arg)][derivative]
-        inside = (x >= 0.0) & (x <= self.span)
-        return np.where(inside[..., None], out, 0.0)
+        return sine_modes(x, self.span, self.n_modes, derivative)
 
 
+@functools.lru_cache(maxsize=256)
 def vehicle_frequency_max(train: Train) -> float:
-    """Highest natural frequency of any vehicle of the train on a rigid rail [Hz]."""
+    """Highest natural frequency of any vehicle of the train on a rigid rail [Hz].
+
+    Cached: the time-step rule asks for it once per speed.
+    """
     fmax = 0.0
-    for v in {id(v): v for v in train.vehicles}.values():
+    for v in set(train.vehicles):
         for _, f, _ in natural_frequencies(v):
             fmax = max(fmax, f)
     return fmax
@@ -424,7 +424,7 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
     pm, bet, gam = bridge_coefficients(sys)
     bet_all = np.concatenate([bet, np.full(sys.n_internal, dt * dt / 4)])
     gam_all = np.concatenate([gam, np.full(sys.n_internal, dt / 2)])
-    out = _empty_peaks(P)
+    out = empty_peaks(P)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else None
     if record:
         hist[0] = u[:N], vel[:N], acc[:N]
@@ -458,7 +458,8 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
     return out
 
 
-def _empty_peaks(P: int) -> dict[str, np.ndarray]:
+def empty_peaks(P: int) -> dict[str, np.ndarray]:
+    """Zeroed peak arrays for P profiles (the integrators' result dictionary)."""
     return {
         "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
         "deflection_point": np.zeros(P, np.int64), "deflection_step": np.zeros(P, np.int64),

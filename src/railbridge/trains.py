@@ -181,7 +181,7 @@ def train_from_dict(data: dict, source: str = "train") -> Train:
         spec = TrainSpec.model_validate(data)
     except ValidationError as exc:
         keys = model_keys(TrainSpec, MovingForceSpec, SprungMassSpec, RailVehicleSpec)
-        raise InputError(format_validation_error(exc, source, keys)) from None
+        raise InputError(format_validation_error(exc, keys), source) from None
     vehicles: list[Vehicle] = []
     names: list[str] = []
     for v in spec.vehicles:
@@ -198,9 +198,9 @@ def load_train(path: str | Path) -> Train:
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"{path}: train file not found") from None
+        raise InputError("train file not found", path) from None
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: malformed TOML: {exc}") from None
+        raise InputError(f"malformed TOML: {exc}", path) from None
     return train_from_dict(data, str(path))
 
 
