@@ -18,17 +18,20 @@ def test_halving_auto_time_step_changes_peaks_below_half_percent(case_bridge, ra
     for k in ("peak_deflection", "peak_acceleration"):
         change = np.abs(a[k].values / b[k].values - 1)
         assert change.max() < 5e-3, (k, change.max())
-    # A 1 ms step is not enough for accelerations (the observation).
-    c = simulate(case_bridge, railjet, [speed], prof, time_step=1e-3)
-    d = simulate(case_bridge, railjet, [speed], prof, time_step=5e-4)
+    # With Newmark a 1 ms step is not enough for accelerations (the observation).
+    c = simulate(case_bridge, railjet, [speed], prof, time_step=1e-3, integrator="newmark")
+    d = simulate(case_bridge, railjet, [speed], prof, time_step=5e-4, integrator="newmark")
     assert np.abs(c.peak_acceleration.values / d.peak_acceleration.values - 1).max() > 1e-2
 
 
 def test_auto_time_step_rule(case_bridge, railjet):
-    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (50 * 78.75 Hz).
-    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (50 * 78.75))
+    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (n * 78.75 Hz), n = 20 (exact-modal,
+    # the default) or 50 (Newmark).
+    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (20 * 78.75))
+    assert auto_time_step(case_bridge, railjet, 50.0, 2.0, integrator="newmark") == pytest.approx(
+        1 / (50 * 78.75))
     # At very high speed over short wavelengths the rail excitation takes over.
-    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (50 * 200.0))
+    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (20 * 200.0))
 
 
 def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):

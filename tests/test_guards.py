@@ -34,7 +34,7 @@ def test_time_step_too_coarse_is_refused(case_bridge, railjet):
 
 def test_coarse_but_usable_time_step_warns_and_is_recorded(case_bridge, railjet):
     with pytest.warns(RailbridgeWarning, match="steps per period"):
-        ds = simulate(case_bridge, railjet, [50.0], None, time_step=1e-3)
+        ds = simulate(case_bridge, railjet, [50.0], None, time_step=2e-3)
     notes = json.loads(ds.attrs["warnings"])
     assert any("steps per period" in n for n in notes)
 

@@ -112,3 +112,17 @@ def test_fra_variance_matches_closed_form_and_profiles(track_class):
     prof = harmonic_profiles(spec, 40, 4000, seed=3)
     std = profile_std(prof, length=3000.0, step=0.2).mean()
     assert std == pytest.approx(math.sqrt(exact), rel=0.05)
+
+
+def test_grid_synthesis_equals_direct_sum():
+    """The chirp z-transform on a uniform grid equals the direct harmonic sum (to 1e-9 of
+    each derivative's standard deviation), at an offset, unaligned grid."""
+    from railbridge.irregularity import german_spectrum, harmonic_profiles
+
+    prof = harmonic_profiles(german_spectrum(0.5), 7, harmonics=1000, seed=11)
+    x0, h, n = -123.456, 0.0311, 5000
+    grid = prof.evaluate_grid(x0, h, n)
+    x = x0 + h * np.arange(n)
+    for d in range(3):
+        direct = prof.evaluate(x, d)
+        assert np.abs(grid[d] - direct).max() < 1e-9 * direct.std()

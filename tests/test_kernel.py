@@ -73,3 +73,37 @@ def test_kernel_matches_numpy_exact_modal(case_bridge):
     b = kernel.integrate(sys, ex, s0, pts)
     for key in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(b[key], a[key], rtol=1e-9)
+
+
+def test_early_end_of_free_vibration_changes_no_peak(case_bridge):
+    """The run may end once the free-vibration bound (M17) is below every peak: same peaks,
+    points and steps as the full run (recording a history disables the early end)."""
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 4, seed=8)
+    # 50 m/s is far from resonance, so the free vibration after the train is small.
+    sys = build_system(case_bridge, train, 50.0, 1e-3, 5.0, 2.0, integrator="exact-modal")
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
+    s0 = initial_state(sys, prof, ex)
+    pts = np.linspace(0, case_bridge.span, 21)
+    short = kernel.integrate(sys, ex, s0, pts)
+    full = kernel.integrate(sys, ex, s0, pts, record=True)
+    assert short["steps"] < 0.9 * sys.n_steps and full["steps"] == sys.n_steps
+    for key in ("peak_deflection", "peak_acceleration", "deflection_point", "deflection_step",
+                "acceleration_point", "acceleration_step"):
+        np.testing.assert_array_equal(short[key], full[key])
+
+
+def test_peak_bound_never_skips_a_peak(case_bridge):
+    """The kernel searches the points only where the bound (M16) exceeds the running peak;
+    the dense path searches every point at every step: identical peaks and places."""
+    train = Train("one", get_train("railjet").vehicles[1:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 5, seed=2)
+    sys = build_system(case_bridge, train, 83.0, 2e-3, 0.0, 0.3, integrator="exact-modal")
+    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
+    s0 = initial_state(sys, prof, ex)
+    pts = np.linspace(0, case_bridge.span, 61)
+    a = integrate_numpy(sys, ex, s0, pts)
+    b = kernel.integrate(sys, ex, s0, pts)
+    for key in ("deflection_point", "deflection_step", "acceleration_point", "acceleration_step"):
+        np.testing.assert_array_equal(b[key], a[key])
+    np.testing.assert_allclose(b["peak_acceleration"], a["peak_acceleration"], rtol=1e-9)

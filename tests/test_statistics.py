@@ -118,3 +118,36 @@ def test_gev_fit_on_badly_scaled_data():
     c, loc, scale = f.params.sel(distribution="gev").values[0]
     assert (c, loc, scale) == pytest.approx((0.1, 5e-3, 1e-4), rel=0.1, abs=0.05)
     assert bool(f.accepted.sel(distribution="gev")[0])
+
+
+def test_gev_fit_recovers_known_parameters():
+    """A large sample from a known GEV: the fit recovers (c, loc, scale) within a few standard
+    errors (n = 20000: about 0.006 in c, 0.1 % in loc and scale)."""
+    from railbridge.statistics import fit_gev
+
+    rng = np.random.default_rng(7)
+    truth = (0.2, 2.0, 0.3)
+    x = scipy.stats.genextreme.rvs(*truth, size=20000, random_state=rng)
+    c, loc, scale = fit_gev(x)
+    assert c == pytest.approx(truth[0], abs=0.03)
+    assert loc == pytest.approx(truth[1], rel=5e-3)
+    assert scale == pytest.approx(truth[2], rel=1e-2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_gev_fit_at_least_as_likely_as_scipy(seed):
+    """On samples the size of a run (150, scaled like peak deflections in m), the fit's
+    log-likelihood is never below scipy's generic maximum-likelihood fit (allowing 1e-6
+    for scipy's optimiser stopping exactly at the same optimum)."""
+    from railbridge.statistics import fit_gev
+
+    rng = np.random.default_rng(seed)
+    x = 4e-3 + 1e-4 * scipy.stats.genextreme.rvs(rng.uniform(-0.3, 0.4), size=150,
+                                                  random_state=rng)
+    ours = fit_gev(x)
+    ref = scipy.stats.genextreme.fit(x)
+    ll = scipy.stats.genextreme.logpdf
+    mu, sd = x.mean(), x.std()
+    c, loc, scale = scipy.stats.genextreme.fit((x - mu) / sd)
+    ref = max([ref, (c, mu + sd * loc, sd * scale)], key=lambda q: ll(x, *q).sum())
+    assert ll(x, *ours).sum() >= ll(x, *ref).sum() - 1e-6

@@ -17,6 +17,7 @@ from railbridge.cli import app
 from railbridge.config import load_study
 from railbridge.errors import InputError
 from railbridge.study import (
+    STORE_FORMAT,
     StoreLockedError,
     StudySpec,
     acquire_lock,
@@ -139,7 +140,7 @@ def test_incompatible_store_refused(tmp_path):
         run_study(small, store, workers=1)
     other = StudySpec(name="two", spans=(20.0,), n_frequencies=1, n_masses=1,
                       damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=4)
-    zarr.open_group(str(store), mode="r+").attrs["store_format"] = 1
+    zarr.open_group(str(store), mode="r+").attrs["store_format"] = STORE_FORMAT
     with pytest.raises(ValueError, match="different study"):
         run_study(other, store, workers=1)
 

@@ -147,11 +147,31 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
     from railbridge.irregularity import german_spectrum, harmonic_profiles
 
     prof = harmonic_profiles(german_spectrum(1.0), 6, seed=3)
-    fine = simulate(case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75))
+    fine = simulate(case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75),
+                    integrator="newmark")
     em = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal")
-    assert float(em.time_step[0]) == pytest.approx(1 / (25 * 78.75))
+    assert float(em.time_step[0]) == pytest.approx(1 / (20 * 78.75))
     for k in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(em[k].values, fine[k].values, rtol=5e-3)
     half = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal",
                     time_step=float(em.time_step[0]) / 2)
     np.testing.assert_allclose(em.peak_acceleration.values, half.peak_acceleration.values, rtol=5e-3)
+
+
+@pytest.mark.parametrize(("span", "frequency"), [(10.0, 16.93), (30.0, 3.15)])
+def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency):
+    """The default rule (exact-modal, 20 steps per period, eq. M18) against Newmark at a quarter
+    of the former automatic step: every single peak within 0.5 % (a subset of
+    benchmarks/bench_accuracy.py, whose whole grid gives at most 0.45 %)."""
+    from railbridge.bridge import Bridge
+    from railbridge.irregularity import german_spectrum, harmonic_profiles
+    from railbridge.system import resolved_frequency
+
+    bridge = Bridge(span, 2e4 * span, frequency, 0.005, 5)
+    prof = harmonic_profiles(german_spectrum(1.0), 4, seed=2019)
+    for v in (40.0, 80.0):
+        auto = simulate(bridge, railjet, [v], prof)
+        f_max = resolved_frequency(bridge, railjet, v, 2.0, "newmark")
+        ref = simulate(bridge, railjet, [v], prof, integrator="newmark", time_step=1 / (200 * f_max))
+        for k in ("peak_deflection", "peak_acceleration", "reference_peak_acceleration"):
+            np.testing.assert_allclose(auto[k].values, ref[k].values, rtol=5e-3)

@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import InputError, format_validation_error, model_keys
+from .system import DEFAULT_INTEGRATOR
 
 __all__ = ["RunConfig", "load_config", "config_from_dict"]
 
@@ -100,7 +101,7 @@ class AnalysisConfig(_Strict):
     seed: Annotated[int, Field(ge=0)] = 2019
     time_step: Literal["auto"] | Pos = "auto"
     steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
-    integrator: Literal["newmark", "exact-modal"] = "newmark"
+    integrator: Literal["newmark", "exact-modal"] = DEFAULT_INTEGRATOR
     approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False)] = 10.0
     free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False)] = 1.0
     points: Annotated[int, Field(ge=2, le=10001)] = 61

@@ -215,6 +215,44 @@ class HarmonicProfiles:
             out[s:s + chunk] = (e @ c.T).real
         return out
 
+    def evaluate_grid(self, x_start: float, h: float, n: int, block: int = 64) -> np.ndarray:
+        """``r``, ``dr/dx`` and ``d2r/dx2`` on the uniform grid ``x_start + g h``, g < n.
+
+        With evenly spaced ``Omega_j = Omega_0 + j dOmega`` (as drawn by
+        :func:`harmonic_profiles`), ``r(x_g) = Re[exp(i Omega_0 x_g) sum_j C_j w^(j g)]``
+        with ``C_j = A_j exp(i (phi_j + j dOmega x_start))`` and ``w = exp(i dOmega h)``: a
+        chirp z-transform (Rabiner, Schafer & Rader 1969; ``scipy.signal.CZT``), three FFTs
+        of length about J + n instead of J n cosines per profile. It equals
+        :meth:`evaluate` to rounding. Other frequency sets fall back to :meth:`evaluate`.
+
+        Returns
+        -------
+        numpy.ndarray (3, n, P)
+            Derivatives 0, 1, 2 [m, -, 1/m].
+        """
+        import scipy.signal
+
+        P, J = self.phase.shape
+        x = x_start + h * np.arange(n)
+        d_omega = np.diff(self.omega)
+        even = J > 1 and np.allclose(d_omega, d_omega.mean(), rtol=1e-12, atol=0.0)
+        out = np.empty((3, n, P))
+        if not even or P == 0:
+            for d in range(3):
+                out[d] = self.evaluate(x, d)
+            return out
+        # The spacing from the end points keeps Omega_0 + j dOmega equal to omega to rounding.
+        dom = (self.omega[-1] - self.omega[0]) / (J - 1)
+        czt = scipy.signal.CZT(J, n, w=np.exp(1j * dom * h), a=1.0)
+        carrier = np.exp(1j * self.omega[0] * x)  # (n,)
+        shift = np.exp(1j * dom * x_start * np.arange(J))  # (J,)
+        for s in range(0, P, block):
+            c = self.amplitude * shift * np.exp(1j * self.phase[s:s + block])  # (b, J)
+            for d in range(3):
+                sums = czt(c * (1j * self.omega) ** d, axis=-1)  # (b, n)
+                out[d, :, s:s + block] = (sums * carrier).real.T
+        return out
+
 
 def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = 1000,
                       seed: int | np.random.SeedSequence | None = 0,

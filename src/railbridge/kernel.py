@@ -1,24 +1,50 @@
-"""The batched Newmark kernel (numba): one time-varying operator serves every profile.
+"""The batched time-stepping kernel (numba): one time-varying operator serves every profile.
 
-Same equations as :func:`railbridge.system.integrate_numpy`, organised for speed:
+The kernel solves the same equations as :func:`railbridge.system.integrate_numpy`,
+organised for speed. All profiles (and the perfect-rail reference) are integrated
+together: every state array has the profile as its last, contiguous axis, so each
+operation is a scalar coefficient times a vector over profiles. The equation numbers
+below are those of ``docs/model.md``.
 
-* All profiles (and the perfect-rail reference) are integrated together; every
-  array has the profile as its last, contiguous axis, so each operation is a
-  scalar coefficient times a vector over profiles and vectorises.
-* The vehicle blocks of ``S = M + dt/2 C + dt^2/4 K`` are constant, so their
-  inverses ``D_j^-1`` are computed once; per step the system is condensed onto
-  the N bridge modes (Schur complement ``S_bb - sum_j S_bj D_j^-1 S_jb``),
-  factorised once and applied to all profiles.
-* A vehicle whose last axle has left the bridge can no longer act on it and is
-  dropped from the integration; a vehicle still on the approach is not
-  integrated either: its stationary state there is known in closed form
-  (:func:`railbridge.system.initial_state`) and it enters the integration at
-  the step before its first axle reaches the bridge.
+One time step is a sequence of small compiled stages:
+
+=====================  =========  ==========================================================
+stage                  equations  arrays (symbol in docs/model.md)
+=====================  =========  ==========================================================
+``predict_modes``      (M9)       ``q_pred`` = q~, ``dq_pred`` = q'~; ``b_b`` = -C_b q'~ - K_b q~;
+                                  ``s_bb`` = M_b + Gamma C_b + Beta K_b (diagonal part)
+``predict_vehicle``    (M9-M10)   ``y_pred`` = y0~, ``dy_pred`` = y0'~;
+                                  ``b_v`` = -C00 y0'~ - K00 y0~
+``wheel_input``        (M5)       ``yw`` = phi . q~ + r, ``dyw`` = phi . q'~ + v phi' . q~ + v r'
+                                  at one axle; ``phi``, ``dphi``, ``ddphi`` there
+``add_axle``           (M4, M8)   one axle's terms of ``b_v`` (M8e, M8g), ``b_b`` (the force R
+                                  of M4 at the predicted state), ``s_bb`` (M8a-c), ``s_bv``
+                                  (M8d), ``s_vb`` (M8e)
+``condense_vehicle``   (M12)      ``g`` = D^-1 b_v, ``x`` = X = D^-1 S_vb;
+                                  ``s_bb`` -= S_bv X, ``b_b`` -= S_bv g
+``solve_modes``        (M13)      S^ q'' = b^ (LU with partial pivoting, once for all profiles)
+``correct_vehicle``    (M13, M11) y0'' = g - X q''; y0 = y0~ + dt^2/4 y0'', y0' = y0'~ + dt/2 y0''
+``correct_modes``      (M11)      q = q~ + beta q'', q' = q'~ + gamma q''
+``update_peaks``       (M15-M16)  running max |w| and |w''| over the points, searched only for
+                                  profiles whose bound B exceeds their running peak
+``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
+``record``             --         modal history (optional)
+=====================  =========  ==========================================================
+
+The exact-modal coefficients ``pred`` (P0, P1), ``beta``, ``gamma`` (M14) come from
+:func:`railbridge.system.bridge_coefficients`.
+
+Vehicle blocks ``D_j = M00 + dt/2 C00 + dt^2/4 K00`` are constant, so their inverses
+are computed once. A vehicle whose last axle has left the bridge can no longer act on
+it and is dropped; a vehicle still on the approach is not integrated either: its
+stationary state there is known in closed form (:func:`railbridge.system.initial_state`)
+and it enters the integration at the step before its first axle reaches the bridge.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -35,321 +61,480 @@ from .system import (
 __all__ = ["integrate"]
 
 
-@numba.njit(cache=True, nogil=True)
-def _argmax_point(shapes, q, p):
-    best = -1.0
-    at = 0
-    for k in range(shapes.shape[0]):
-        acc = 0.0
-        for n in range(shapes.shape[1]):
-            acc += shapes[k, n] * q[n, p]
-        if abs(acc) > best:
-            best = abs(acc)
-            at = k
-    return at
+class Modes(NamedTuple):
+    """The bridge modes and their integration coefficients (eqs. M1-M2, M9, M14)."""
+
+    span: float  # L [m]
+    m: float  # modal mass mu L / 2 [kg]
+    c: np.ndarray  # (N,) modal damping 2 zeta m omega_n [N s/m]
+    k: np.ndarray  # (N,) modal stiffness m omega_n^2 [N/m]
+    kappa: np.ndarray  # (N,) wavenumbers n pi / L [1/m]
+    pred: np.ndarray  # (N, 2, 3) predictor rows P0, P1 acting on (q, q', q'')_n
+    beta: np.ndarray  # (N,) q_{n+1} = q~ + beta q''_{n+1}
+    gamma: np.ndarray  # (N,) q'_{n+1} = q'~ + gamma q''_{n+1}
 
 
-@numba.njit(cache=True, nogil=True)
-def _kernel(span, v, dt, n_steps, mb, omega, zeta, pm, bet, gam,
-            n_int, dof_off, ax_lo, ax_hi, start, c00, k00, dinv,
-            x0, mw, kww, cww, sload, k0w, c0w,
-            gx0, gh, gdata, shapes,
-            ub, vb, ab, uv, vv, av,
-            pk_w, pk_a, pt_w, pt_a, st_w, st_a, hist, rec_every, limit):
-    N = omega.size
-    P = ub.shape[1]
-    V = n_int.size
-    NI = uv.shape[0]
-    npts = shapes.shape[0]
-    G = gdata.shape[1]
-    nmax = dinv.shape[1]
-    dt2 = 0.5 * dt
-    dt4 = 0.25 * dt * dt
-    cb = np.empty(N)
-    kb = np.empty(N)
+class Vehicles(NamedTuple):
+    """Internal DOFs of the vehicles (eq. M3), padded to the largest vehicle."""
+
+    n_int: np.ndarray  # (V,) internal DOFs of each vehicle
+    offset: np.ndarray  # (V,) first row of each vehicle in the internal state
+    axle_lo: np.ndarray  # (V,) first axle of each vehicle
+    axle_hi: np.ndarray  # (V,) one past its last axle
+    start: np.ndarray  # (V,) last step on the approach (closed-form state up to it)
+    c00: np.ndarray  # (V, n, n) C00 [N s/m]
+    k00: np.ndarray  # (V, n, n) K00 [N/m]
+    d_inv: np.ndarray  # (V, n, n) D^-1, D = M00 + dt/2 C00 + dt^2/4 K00 [1/kg]
+
+
+class Axles(NamedTuple):
+    """Wheel terms of every axle (eq. M4)."""
+
+    x0: np.ndarray  # (A,) position at t = 0 [m]
+    mw: np.ndarray  # (A,) wheel mass [kg]
+    kww: np.ndarray  # (A,) wheel-wheel stiffness [N/m]
+    cww: np.ndarray  # (A,) wheel-wheel damping [N s/m]
+    load: np.ndarray  # (A,) static axle load S [N]
+    k0w: np.ndarray  # (A, n) column of K0w for this axle (= row of Kw0) [N/m]
+    c0w: np.ndarray  # (A, n) column of C0w [N s/m]
+
+
+class Rail(NamedTuple):
+    """The irregularity on a uniform grid (``data[d, g, p] = d^d r / dx^d``)."""
+
+    x_start: float  # [m]
+    h: float  # grid spacing [m]
+    data: np.ndarray  # (3, G, P)
+
+
+class State(NamedTuple):
+    """Modal coordinates and internal vehicle DOFs, each (rows, P)."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    y: np.ndarray
+    dy: np.ndarray
+    ddy: np.ndarray
+
+
+class Peaks(NamedTuple):
+    """Running peaks per profile and the evaluation points (eqs. M15-M16)."""
+
+    shapes: np.ndarray  # (K, N) phi_n(x_k), points symmetric about midspan
+    phi_max: np.ndarray  # (N,) max_k |phi_n(x_k)| (the bound's coefficients)
+    w: np.ndarray  # (P,) peak |w| [m]
+    a: np.ndarray  # (P,) peak |w''| [m/s^2]
+    w_point: np.ndarray  # (P,) index of the point of the peak
+    a_point: np.ndarray
+    w_step: np.ndarray  # (P,) step of the peak
+    a_step: np.ndarray
+
+
+class Work(NamedTuple):
+    """Scratch arrays of one step."""
+
+    q_pred: np.ndarray  # (N, P) q~
+    dq_pred: np.ndarray  # (N, P) q'~
+    b_b: np.ndarray  # (N, P) modal right-hand side, then q''
+    s_bb: np.ndarray  # (N, N) condensed operator
+    y_pred: np.ndarray  # (n_int, P) y~
+    dy_pred: np.ndarray  # (n_int, P) y'~
+    b_v: np.ndarray  # (n_int, P) vehicle right-hand side
+    g: np.ndarray  # (n_int, P) D^-1 b_v
+    s_bv: np.ndarray  # (V, N, n)
+    s_vb: np.ndarray  # (V, n, N)
+    x: np.ndarray  # (V, n, N) D^-1 S_vb
+    touches: np.ndarray  # (V,) vehicle has an axle on the bridge this step
+    yw: np.ndarray  # (P,) wheel displacement predictor
+    dyw: np.ndarray  # (P,) wheel velocity predictor
+    e: np.ndarray  # (P,) axle force predictor
+    phi: np.ndarray  # (N,) mode shapes at the axle
+    dphi: np.ndarray  # (N,)
+    ddphi: np.ndarray  # (N,)
+    bound: np.ndarray  # (2, P) peak bounds (deflection, acceleration)
+
+
+_jit = numba.njit(cache=True, nogil=True, inline="always")
+
+
+@_jit
+def predict_modes(md: Modes, st: State, wk: Work) -> None:
+    """Bridge predictors, right-hand side and diagonal operator (eqs. M9-M10)."""
+    N, P = st.q.shape
     for n in range(N):
-        cb[n] = 2.0 * zeta * mb * omega[n]
-        kb[n] = mb * omega[n] * omega[n]
-    utb = np.empty((N, P))
-    vtb = np.empty((N, P))
-    utv = np.empty((NI, P))
-    vtv = np.empty((NI, P))
-    bb = np.empty((N, P))
-    bv = np.empty((NI, P))
-    g = np.empty((NI, P))
-    yd = np.empty(P)
-    yv = np.empty(P)
-    e = np.empty(P)
-    sbb = np.empty((N, N))
-    sbv = np.zeros((V, N, nmax))
-    svb = np.zeros((V, nmax, N))
-    xm = np.zeros((V, nmax, N))
-    on_veh = np.zeros(V, np.bool_)
-    phi = np.empty(N)
-    dphi = np.empty(N)
-    ddphi = np.empty(N)
-    kmode = np.empty(N)
-    for n in range(N):
-        kmode[n] = (n + 1) * math.pi / span
-    piv = np.empty(N, np.int64)
-    nhalf = (npts + 1) // 2
-    mxw = np.empty(P)
-    mxa = np.empty(P)
-    sw = np.empty(P)
-    aw_ = np.empty(P)
-    sa = np.empty(P)
-    aa_ = np.empty(P)
-    first = 0  # first vehicle still able to act on the bridge
-    last = 0  # one past the last vehicle that has left the approach
-    if rec_every > 0:
+        p0, p1 = md.pred[n, 0], md.pred[n, 1]
+        for p in range(P):
+            qt = p0[0] * st.q[n, p] + p0[1] * st.dq[n, p] + p0[2] * st.ddq[n, p]
+            dqt = p1[0] * st.q[n, p] + p1[1] * st.dq[n, p] + p1[2] * st.ddq[n, p]
+            wk.q_pred[n, p] = qt
+            wk.dq_pred[n, p] = dqt
+            wk.b_b[n, p] = -md.c[n] * dqt - md.k[n] * qt
+        for m in range(N):
+            wk.s_bb[n, m] = 0.0
+        wk.s_bb[n, n] = md.m + md.gamma[n] * md.c[n] + md.beta[n] * md.k[n]
+
+
+@_jit
+def predict_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
+    """Newmark predictors of one vehicle and ``b_v = -C00 y'~ - K00 y~`` (eqs. M9-M10)."""
+    nj, o = vh.n_int[j], vh.offset[j]
+    P = st.y.shape[1]
+    half, quarter = 0.5 * dt, 0.25 * dt * dt
+    for a in range(nj):
+        for p in range(P):
+            wk.y_pred[o + a, p] = st.y[o + a, p] + dt * st.dy[o + a, p] + quarter * st.ddy[o + a, p]
+            wk.dy_pred[o + a, p] = st.dy[o + a, p] + half * st.ddy[o + a, p]
+    for a in range(nj):
+        for p in range(P):
+            wk.b_v[o + a, p] = 0.0
+        for c in range(nj):
+            kc, cc = vh.k00[j, a, c], vh.c00[j, a, c]
+            if kc != 0.0 or cc != 0.0:
+                for p in range(P):
+                    wk.b_v[o + a, p] -= cc * wk.dy_pred[o + c, p] + kc * wk.y_pred[o + c, p]
+        for n in range(wk.s_bv.shape[1]):
+            wk.s_bv[j, n, a] = 0.0
+            wk.s_vb[j, a, n] = 0.0
+    wk.touches[j] = False
+
+
+@_jit
+def rail_cell(rl: Rail, xi: float) -> tuple[int, float, float]:
+    """Grid cell and linear weights of position ``xi`` [m]."""
+    s = (xi - rl.x_start) / rl.h
+    gi = int(math.floor(s))
+    gi = min(max(gi, 0), rl.data.shape[1] - 2)
+    w1 = s - gi
+    return gi, 1.0 - w1, w1
+
+
+@_jit
+def wheel_input(xi: float, on: bool, v: float, md: Modes, rl: Rail, wk: Work) -> tuple[int, float, float]:
+    """Wheel predictors ``yw~``, ``yw'~`` at position ``xi`` (eq. M5); mode shapes if on."""
+    gi, w0, w1 = rail_cell(rl, xi)
+    d = rl.data
+    P = wk.yw.shape[0]
+    for p in range(P):
+        wk.yw[p] = w0 * d[0, gi, p] + w1 * d[0, gi + 1, p]
+        wk.dyw[p] = v * (w0 * d[1, gi, p] + w1 * d[1, gi + 1, p])
+    if on:
+        N = md.kappa.shape[0]
         for n in range(N):
+            kn = md.kappa[n]
+            sn = math.sin(kn * xi)
+            wk.phi[n] = sn
+            wk.dphi[n] = kn * math.cos(kn * xi)
+            wk.ddphi[n] = -kn * kn * sn
+        for n in range(N):
+            ph, vdph = wk.phi[n], v * wk.dphi[n]
             for p in range(P):
-                hist[0, 0, n, p] = ub[n, p]
-                hist[0, 1, n, p] = vb[n, p]
-                hist[0, 2, n, p] = ab[n, p]
+                wk.yw[p] += ph * wk.q_pred[n, p]
+                wk.dyw[p] += ph * wk.dq_pred[n, p] + vdph * wk.q_pred[n, p]
+    return gi, w0, w1
 
+
+
+@_jit
+def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float, dt: float,
+             md: Modes, vh: Vehicles, ax: Axles, rl: Rail, wk: Work) -> None:
+    """One axle's terms of the coupled system (eqs. M4, M8), with the wheel predictors in ``wk``."""
+    nj, o = vh.n_int[j], vh.offset[j]
+    P = wk.yw.shape[0]
+    for a in range(nj):  # vehicle rows: f_v - K_vb q~ - C_vb q'~ through the wheel (M8g, M8e)
+        kc, cc = ax.k0w[i, a], ax.c0w[i, a]
+        if kc != 0.0 or cc != 0.0:
+            for p in range(P):
+                wk.b_v[o + a, p] -= kc * wk.yw[p] + cc * wk.dyw[p]
+    if not on:
+        return
+    wk.touches[j] = True
+    gi, w0, w1 = cell
+    mw, kww, cww = ax.mw[i], ax.kww[i], ax.cww[i]
+    d2 = rl.data[2]
+    N = md.kappa.shape[0]
+    vv = v * v
+    for p in range(P):  # the axle force R (M4) at the predicted state, without the q'' terms
+        wk.e[p] = (ax.load[i] - kww * wk.yw[p] - cww * wk.dyw[p]
+                   - mw * vv * (w0 * d2[gi, p] + w1 * d2[gi + 1, p]))
+    if mw != 0.0:
+        for n in range(N):
+            c1 = 2.0 * v * mw * wk.dphi[n]
+            c2 = mw * vv * wk.ddphi[n]
+            for p in range(P):
+                wk.e[p] -= c1 * wk.dq_pred[n, p] + c2 * wk.q_pred[n, p]
+    for a in range(nj):
+        kc, cc = ax.k0w[i, a], ax.c0w[i, a]
+        if kc != 0.0 or cc != 0.0:
+            for p in range(P):
+                wk.e[p] -= kc * wk.y_pred[o + a, p] + cc * wk.dy_pred[o + a, p]
+    for n in range(N):
+        ph = wk.phi[n]
+        for p in range(P):
+            wk.b_b[n, p] += ph * wk.e[p]
+    # Profile-independent blocks of S = M + gamma C + beta K (M8a-M8e); the vehicle
+    # DOFs use Newmark (gamma = dt/2, beta = dt^2/4).
+    for n in range(N):
+        for m in range(N):
+            wk.s_bb[n, m] += wk.phi[n] * (
+                mw * wk.phi[m]
+                + md.gamma[m] * (2.0 * v * mw * wk.dphi[m] + cww * wk.phi[m])
+                + md.beta[m] * (mw * vv * wk.ddphi[m] + cww * v * wk.dphi[m] + kww * wk.phi[m]))
+    for a in range(nj):
+        ca, ka = ax.c0w[i, a], ax.k0w[i, a]
+        cf = 0.5 * dt * ca + 0.25 * dt * dt * ka
+        if cf != 0.0:
+            for n in range(N):
+                wk.s_bv[j, n, a] += wk.phi[n] * cf
+        for n in range(N):
+            wk.s_vb[j, a, n] += (md.gamma[n] * ca * wk.phi[n]
+                                 + md.beta[n] * (ka * wk.phi[n] + ca * v * wk.dphi[n]))
+
+
+@_jit
+def condense_vehicle(j: int, vh: Vehicles, wk: Work) -> None:
+    """Schur complement of one vehicle onto the modes (eq. M12)."""
+    nj, o = vh.n_int[j], vh.offset[j]
+    N, P = wk.b_b.shape
+    for a in range(nj):
+        for p in range(P):
+            wk.g[o + a, p] = 0.0
+        for c in range(nj):
+            d = vh.d_inv[j, a, c]
+            for p in range(P):
+                wk.g[o + a, p] += d * wk.b_v[o + c, p]
+    if not wk.touches[j]:
+        return
+    for a in range(nj):
+        for n in range(N):
+            acc = 0.0
+            for c in range(nj):
+                acc += vh.d_inv[j, a, c] * wk.s_vb[j, c, n]
+            wk.x[j, a, n] = acc
+    for n in range(N):
+        for m in range(N):
+            acc = 0.0
+            for a in range(nj):
+                acc += wk.s_bv[j, n, a] * wk.x[j, a, m]
+            wk.s_bb[n, m] -= acc
+        for a in range(nj):
+            cf = wk.s_bv[j, n, a]
+            if cf != 0.0:
+                for p in range(P):
+                    wk.b_b[n, p] -= cf * wk.g[o + a, p]
+
+
+@_jit
+def solve_modes(wk: Work, ddq: np.ndarray) -> None:
+    """``S^ q'' = b^`` for every profile: LU with partial pivoting (eq. M13).
+
+    Overwrites ``s_bb`` and ``b_b``; the N x N factorisation is done once for all P.
+    """
+    a, b = wk.s_bb, wk.b_b
+    N, P = b.shape
+    for c in range(N):
+        best = c
+        for r in range(c + 1, N):
+            if abs(a[r, c]) > abs(a[best, c]):
+                best = r
+        if best != c:
+            for m in range(N):
+                a[c, m], a[best, m] = a[best, m], a[c, m]
+            for p in range(P):
+                b[c, p], b[best, p] = b[best, p], b[c, p]
+        for r in range(c + 1, N):
+            f = a[r, c] / a[c, c]
+            for m in range(c, N):
+                a[r, m] -= f * a[c, m]
+            for p in range(P):
+                b[r, p] -= f * b[c, p]
+    for c in range(N - 1, -1, -1):
+        for m in range(c + 1, N):
+            f = a[c, m]
+            for p in range(P):
+                b[c, p] -= f * ddq[m, p]
+        inv = 1.0 / a[c, c]
+        for p in range(P):
+            ddq[c, p] = b[c, p] * inv
+
+
+@_jit
+def correct_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
+    """``y0'' = g - X q''`` (eq. M13) and the Newmark correctors (eq. M11)."""
+    nj, o = vh.n_int[j], vh.offset[j]
+    N, P = st.ddq.shape
+    half, quarter = 0.5 * dt, 0.25 * dt * dt
+    for a in range(nj):
+        for p in range(P):
+            st.ddy[o + a, p] = wk.g[o + a, p]
+        if wk.touches[j]:
+            for n in range(N):
+                xv = wk.x[j, a, n]
+                for p in range(P):
+                    st.ddy[o + a, p] -= xv * st.ddq[n, p]
+        for p in range(P):
+            st.y[o + a, p] = wk.y_pred[o + a, p] + quarter * st.ddy[o + a, p]
+            st.dy[o + a, p] = wk.dy_pred[o + a, p] + half * st.ddy[o + a, p]
+
+
+@_jit
+def correct_modes(md: Modes, st: State, wk: Work) -> None:
+    """``q = q~ + beta q''``, ``q' = q'~ + gamma q''`` (eq. M11)."""
+    N, P = st.q.shape
+    for n in range(N):
+        for p in range(P):
+            st.q[n, p] = wk.q_pred[n, p] + md.beta[n] * st.ddq[n, p]
+            st.dq[n, p] = wk.dq_pred[n, p] + md.gamma[n] * st.ddq[n, p]
+
+
+@_jit
+def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, int]:
+    """``max_k |sum_n phi_n(x_k) q_n|`` for profile p and the point where it occurs (M15).
+
+    The points are symmetric about midspan and odd (even) modes are symmetric
+    (antisymmetric), so a mirror pair holds ``S + A`` and ``S - A``: the pair's
+    maximum is ``|S| + |A|``, on the side where S and A have the same sign.
+    """
+    K, N = shapes.shape
+    best, at = -1.0, 0
+    for k in range((K + 1) // 2):
+        s = 0.0
+        anti = 0.0
+        for n in range(0, N, 2):
+            s += shapes[k, n] * q[n, p]
+        for n in range(1, N, 2):
+            anti += shapes[k, n] * q[n, p]
+        val = abs(s) + abs(anti)
+        if val > best:
+            best = val
+            at = k if s * anti >= 0.0 else K - 1 - k
+    return best, at
+
+
+@_jit
+def update_peaks(step: int, pk: Peaks, st: State, wk: Work) -> None:
+    """Running peaks of |w| and |w''| over the points (eqs. M15-M16).
+
+    The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
+    the true maximum over the points, so the points are only searched for the
+    profiles whose bound exceeds their running peak.
+    """
+    N, P = st.q.shape
+    bw, ba = wk.bound[0], wk.bound[1]
+    for p in range(P):
+        bw[p] = 0.0
+        ba[p] = 0.0
+    for n in range(N):
+        # The factor covers rounding: the bound must never fall below a computed peak.
+        c = pk.phi_max[n] * (1.0 + 1e-12)
+        for p in range(P):
+            bw[p] += c * abs(st.q[n, p])
+            ba[p] += c * abs(st.ddq[n, p])
+    for p in range(P):
+        if bw[p] > pk.w[p]:
+            val, at = peak_over_points(pk.shapes, st.q, p)
+            if val > pk.w[p]:
+                pk.w[p] = val
+                pk.w_point[p] = at
+                pk.w_step[p] = step
+        if ba[p] > pk.a[p]:
+            val, at = peak_over_points(pk.shapes, st.ddq, p)
+            if val > pk.a[p]:
+                pk.a[p] = val
+                pk.a_point[p] = at
+                pk.a_step[p] = step
+
+
+@_jit
+def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> bool:
+    """True when no future free vibration can exceed any profile's running peaks (eq. M17).
+
+    With no axle on the bridge each mode vibrates freely and its energy
+    ``(q'^2 + omega^2 q^2) / 2`` cannot grow (exactly, and for both integrators), so
+    ``|q| <= A = sqrt(q^2 + (q' / omega)^2)`` and ``|q''| <= (1 + 2 zeta) omega^2 A`` from now on.
+    """
+    N, P = st.q.shape
+    for p in range(P):
+        bw = 0.0
+        ba = 0.0
+        for n in range(N):
+            w2 = md.k[n] / md.m
+            amp = math.sqrt(st.q[n, p] ** 2 + st.dq[n, p] ** 2 / w2)
+            bw += pk.phi_max[n] * amp
+            ba += pk.phi_max[n] * (1.0 + 2.0 * zeta) * w2 * amp
+        if bw * (1.0 + 1e-12) > pk.w[p] or ba * (1.0 + 1e-12) > pk.a[p]:
+            return False
+    return True
+
+
+@_jit
+def record(r: int, st: State, hist: np.ndarray) -> None:
+    N, P = st.q.shape
+    for n in range(N):
+        for p in range(P):
+            hist[r, 0, n, p] = st.q[n, p]
+            hist[r, 1, n, p] = st.dq[n, p]
+            hist[r, 2, n, p] = st.ddq[n, p]
+
+
+@_jit
+def finite_and_bounded(q: np.ndarray, limit: float) -> bool:
+    for n in range(q.shape[0]):
+        for p in range(q.shape[1]):
+            if not (abs(q[n, p]) <= limit):
+                return False
+    return True
+
+
+@_jit
+def run(v: float, dt: float, n_steps: int, zeta: float, md: Modes, vh: Vehicles, ax: Axles,
+        rl: Rail, st: State, pk: Peaks, wk: Work, hist: np.ndarray, rec_every: int,
+        limit: float) -> tuple[int, int]:
+    """Integrate up to ``n_steps`` steps.
+
+    Returns ``(bad, done)``: ``bad`` is 0, or the first step whose state is non-finite or
+    beyond ``limit`` (a diverged integration); ``done`` the steps integrated.
+
+    Without a recorded history the run ends early once every axle has left the bridge
+    and the free vibration can no longer raise any peak (eq. M17).
+    """
+    V = vh.n_int.shape[0]
+    first = 0  # first vehicle still able to act on the bridge
+    last = 0  # one past the last vehicle being integrated
+    if rec_every > 0:
+        record(0, st, hist)
     for step in range(1, n_steps + 1):
         t = step * dt
-        while first < V and x0[ax_hi[first] - 1] + v * t > span:
+        while first < V and ax.x0[vh.axle_hi[first] - 1] + v * t > md.span:
             first += 1
-        while last < V and start[last] < step:
+        while last < V and vh.start[last] < step:
             last += 1
-        # predictors
-        for n in range(N):
-            for p in range(P):
-                utb[n, p] = pm[n, 0, 0] * ub[n, p] + pm[n, 0, 1] * vb[n, p] + pm[n, 0, 2] * ab[n, p]
-                vtb[n, p] = pm[n, 1, 0] * ub[n, p] + pm[n, 1, 1] * vb[n, p] + pm[n, 1, 2] * ab[n, p]
-                bb[n, p] = -cb[n] * vtb[n, p] - kb[n] * utb[n, p]
-        for n in range(N):
-            for m in range(N):
-                sbb[n, m] = 0.0
-            sbb[n, n] = mb + gam[n] * cb[n] + bet[n] * kb[n]
+        predict_modes(md, st, wk)
         for j in range(first, last):
-            nj = n_int[j]
-            o = dof_off[j]
-            for a in range(nj):
-                for p in range(P):
-                    utv[o + a, p] = uv[o + a, p] + dt * vv[o + a, p] + dt4 * av[o + a, p]
-                    vtv[o + a, p] = vv[o + a, p] + dt2 * av[o + a, p]
-            for a in range(nj):
-                for p in range(P):
-                    bv[o + a, p] = 0.0
-                for c in range(nj):
-                    kc = k00[j, a, c]
-                    cc = c00[j, a, c]
-                    if kc != 0.0 or cc != 0.0:
-                        for p in range(P):
-                            bv[o + a, p] -= cc * vtv[o + c, p] + kc * utv[o + c, p]
-            on_veh[j] = False
-            for a in range(nj):
-                for n in range(N):
-                    sbv[j, n, a] = 0.0
-                    svb[j, a, n] = 0.0
-        # axles
+            predict_vehicle(j, vh, st, wk, dt)
         for j in range(first, last):
-            nj = n_int[j]
-            o = dof_off[j]
-            for i in range(ax_lo[j], ax_hi[j]):
-                xi = x0[i] + v * t
-                s = (xi - gx0) / gh
-                gi = int(math.floor(s))
-                if gi < 0:
-                    gi = 0
-                elif gi > G - 2:
-                    gi = G - 2
-                w1 = s - gi
-                w0 = 1.0 - w1
-                on = xi >= 0.0 and xi <= span
-                for p in range(P):
-                    yd[p] = w0 * gdata[0, gi, p] + w1 * gdata[0, gi + 1, p]
-                    yv[p] = v * (w0 * gdata[1, gi, p] + w1 * gdata[1, gi + 1, p])
-                if on:
-                    for n in range(N):
-                        sn = math.sin(kmode[n] * xi)
-                        phi[n] = sn
-                        dphi[n] = kmode[n] * math.cos(kmode[n] * xi)
-                        ddphi[n] = -kmode[n] * kmode[n] * sn
-                    for n in range(N):
-                        for p in range(P):
-                            yd[p] += phi[n] * utb[n, p]
-                            yv[p] += phi[n] * vtb[n, p] + v * dphi[n] * utb[n, p]
-                # vehicle rows
-                for a in range(nj):
-                    kc = k0w[i, a]
-                    cc = c0w[i, a]
-                    if kc != 0.0 or cc != 0.0:
-                        for p in range(P):
-                            bv[o + a, p] -= kc * yd[p] + cc * yv[p]
-                if not on:
-                    continue
-                on_veh[j] = True
-                m_i = mw[i]
-                for p in range(P):
-                    e[p] = (sload[i] - kww[i] * yd[p] - cww[i] * yv[p]
-                            - m_i * v * v * (w0 * gdata[2, gi, p] + w1 * gdata[2, gi + 1, p]))
-                if m_i != 0.0:
-                    for n in range(N):
-                        c1 = 2.0 * v * m_i * dphi[n]
-                        c2 = m_i * v * v * ddphi[n]
-                        for p in range(P):
-                            e[p] -= c1 * vtb[n, p] + c2 * utb[n, p]
-                for a in range(nj):
-                    kc = k0w[i, a]
-                    cc = c0w[i, a]
-                    if kc != 0.0 or cc != 0.0:
-                        for p in range(P):
-                            e[p] -= kc * utv[o + a, p] + cc * vtv[o + a, p]
-                for n in range(N):
-                    for p in range(P):
-                        bb[n, p] += phi[n] * e[p]
-                # profile-independent operator blocks
-                for n in range(N):
-                    for m in range(N):
-                        sbb[n, m] += phi[n] * (
-                            m_i * phi[m]
-                            + gam[m] * (2.0 * v * m_i * dphi[m] + cww[i] * phi[m])
-                            + bet[m] * (m_i * v * v * ddphi[m] + cww[i] * v * dphi[m]
-                                        + kww[i] * phi[m]))
-                for a in range(nj):
-                    cf = dt2 * c0w[i, a] + dt4 * k0w[i, a]
-                    if cf != 0.0:
-                        for n in range(N):
-                            sbv[j, n, a] += phi[n] * cf
-                    ca = c0w[i, a]
-                    ka = k0w[i, a]
-                    for n in range(N):
-                        svb[j, a, n] += (gam[n] * ca * phi[n]
-                                         + bet[n] * (ka * phi[n] + ca * v * dphi[n]))
-        # condense the vehicles onto the bridge modes
+            for i in range(vh.axle_lo[j], vh.axle_hi[j]):
+                xi = ax.x0[i] + v * t
+                on = xi >= 0.0 and xi <= md.span
+                cell = wheel_input(xi, on, v, md, rl, wk)
+                add_axle(i, j, on, cell, v, dt, md, vh, ax, rl, wk)
         for j in range(first, last):
-            nj = n_int[j]
-            o = dof_off[j]
-            for a in range(nj):
-                for p in range(P):
-                    g[o + a, p] = 0.0
-                for c in range(nj):
-                    d = dinv[j, a, c]
-                    for p in range(P):
-                        g[o + a, p] += d * bv[o + c, p]
-            if not on_veh[j]:
-                continue
-            for a in range(nj):
-                for n in range(N):
-                    acc = 0.0
-                    for c in range(nj):
-                        acc += dinv[j, a, c] * svb[j, c, n]
-                    xm[j, a, n] = acc
-            for n in range(N):
-                for m in range(N):
-                    acc = 0.0
-                    for a in range(nj):
-                        acc += sbv[j, n, a] * xm[j, a, m]
-                    sbb[n, m] -= acc
-                for a in range(nj):
-                    cf = sbv[j, n, a]
-                    if cf != 0.0:
-                        for p in range(P):
-                            bb[n, p] -= cf * g[o + a, p]
-        # LU with partial pivoting of the N x N condensed matrix, applied to all profiles
-        for n in range(N):
-            piv[n] = n
-        for c in range(N):
-            best = c
-            for r in range(c + 1, N):
-                if abs(sbb[r, c]) > abs(sbb[best, c]):
-                    best = r
-            if best != c:
-                for m in range(N):
-                    tmpv = sbb[c, m]
-                    sbb[c, m] = sbb[best, m]
-                    sbb[best, m] = tmpv
-                for p in range(P):
-                    tmpv = bb[c, p]
-                    bb[c, p] = bb[best, p]
-                    bb[best, p] = tmpv
-            for r in range(c + 1, N):
-                f = sbb[r, c] / sbb[c, c]
-                for m in range(c, N):
-                    sbb[r, m] -= f * sbb[c, m]
-                for p in range(P):
-                    bb[r, p] -= f * bb[c, p]
-        for c in range(N - 1, -1, -1):
-            for m in range(c + 1, N):
-                f = sbb[c, m]
-                for p in range(P):
-                    bb[c, p] -= f * ab[m, p]
-            inv = 1.0 / sbb[c, c]
-            for p in range(P):
-                ab[c, p] = bb[c, p] * inv
-        # vehicle accelerations and correctors
+            condense_vehicle(j, vh, wk)
+        solve_modes(wk, st.ddq)
         for j in range(first, last):
-            nj = n_int[j]
-            o = dof_off[j]
-            for a in range(nj):
-                for p in range(P):
-                    av[o + a, p] = g[o + a, p]
-                if on_veh[j]:
-                    for n in range(N):
-                        xv = xm[j, a, n]
-                        for p in range(P):
-                            av[o + a, p] -= xv * ab[n, p]
-                for p in range(P):
-                    uv[o + a, p] = utv[o + a, p] + dt4 * av[o + a, p]
-                    vv[o + a, p] = vtv[o + a, p] + dt2 * av[o + a, p]
-        for n in range(N):
-            for p in range(P):
-                ub[n, p] = utb[n, p] + bet[n] * ab[n, p]
-                vb[n, p] = vtb[n, p] + gam[n] * ab[n, p]
-        # Peaks over the evaluation points. The points are symmetric about midspan
-        # and odd (even) modes are symmetric (antisymmetric), so for a mirror pair
-        # w = S + A and S - A: max(|w|) over the pair is |S| + |A|.
-        for p in range(P):
-            mxw[p] = 0.0
-            mxa[p] = 0.0
-        for k in range(nhalf):
-            for p in range(P):
-                sw[p] = 0.0
-                aw_[p] = 0.0
-                sa[p] = 0.0
-                aa_[p] = 0.0
-            for n in range(0, N, 2):
-                sh = shapes[k, n]
-                for p in range(P):
-                    sw[p] += sh * ub[n, p]
-                    sa[p] += sh * ab[n, p]
-            for n in range(1, N, 2):
-                sh = shapes[k, n]
-                for p in range(P):
-                    aw_[p] += sh * ub[n, p]
-                    aa_[p] += sh * ab[n, p]
-            for p in range(P):
-                mxw[p] = max(mxw[p], abs(sw[p]) + abs(aw_[p]))
-                mxa[p] = max(mxa[p], abs(sa[p]) + abs(aa_[p]))
-        for p in range(P):
-            if mxw[p] > pk_w[p]:
-                pk_w[p] = mxw[p]
-                st_w[p] = step
-                pt_w[p] = _argmax_point(shapes, ub, p)
-            if mxa[p] > pk_a[p]:
-                pk_a[p] = mxa[p]
-                st_a[p] = step
-                pt_a[p] = _argmax_point(shapes, ab, p)
-        # Guard: stop at the first non-finite or absurd modal displacement.
-        if step % 64 == 0 or step == n_steps:
-            for n in range(N):
-                for p in range(P):
-                    x = ub[n, p]
-                    if not (abs(x) <= limit):
-                        return step
+            correct_vehicle(j, vh, st, wk, dt)
+        correct_modes(md, st, wk)
+        update_peaks(step, pk, st, wk)
+        if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
+            return step, step
         if rec_every > 0 and step % rec_every == 0:
-            r = step // rec_every
-            for n in range(N):
-                for p in range(P):
-                    hist[r, 0, n, p] = ub[n, p]
-                    hist[r, 1, n, p] = vb[n, p]
-                    hist[r, 2, n, p] = ab[n, p]
-
-    return 0
+            record(step // rec_every, st, hist)
+        if rec_every == 0 and first == V and step % 16 == 0:
+            if not finite_and_bounded(st.q, limit):
+                return step, step
+            if free_vibration_below_peaks(md, st, pk, zeta):
+                return 0, step
+    return 0, n_steps
 
 
 def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
@@ -361,10 +546,11 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     sys : CoupledSystem
     excitation : WheelInput
         Wheel input grid, P columns.
-    state0 : (u, v, a)
-        Initial state, each (n_dof, P), from :func:`railbridge.system.initial_state`.
+    state0 : (u, v, a, start)
+        Initial state, each (n_dof, P), and the vehicles' start steps, from
+        :func:`railbridge.system.initial_state`.
     points : ndarray
-        Evaluation points for the peaks [m].
+        Evaluation points for the peaks [m], symmetric about midspan.
     record : bool
         Also return the modal history ``history[step, (q, q', q''), mode, profile]``.
 
@@ -372,41 +558,53 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     -------
     dict
         ``peak_deflection`` [m] and ``peak_acceleration`` [m/s^2] per profile, the
-        index of the point and of the step where each occurred, and ``history``.
+        index of the point and of the step where each occurred, ``steps`` integrated
+        (fewer than ``sys.n_steps`` when the free vibration ended early) and ``history``.
     """
     N, P = sys.n_modes, excitation.n_profiles
     u, vel, acc = (np.ascontiguousarray(a, dtype=float) for a in state0[:3])
-    start = np.asarray(state0[3], np.int64)
-    ub, vb, ab = u[:N].copy(), vel[:N].copy(), acc[:N].copy()
-    uv, vv, av = u[N:].copy(), vel[N:].copy(), acc[N:].copy()
-    if uv.shape[0] == 0:
-        uv = vv = av = np.zeros((0, P))
-    dinv = np.zeros_like(sys.m00)
+    NI = sys.n_internal
+    st = State(u[:N].copy(), vel[:N].copy(), acc[:N].copy(),
+               u[N:].copy() if NI else np.zeros((0, P)), vel[N:].copy() if NI else np.zeros((0, P)),
+               acc[N:].copy() if NI else np.zeros((0, P)))
     dt = sys.dt
+    d_inv = np.zeros_like(sys.m00)
     for j in range(sys.n_int.size):
         n = int(sys.n_int[j])
         if n:
-            s = sys.m00[j, :n, :n] + dt / 2 * sys.c00[j, :n, :n] + dt * dt / 4 * sys.k00[j, :n, :n]
-            dinv[j, :n, :n] = np.linalg.inv(s)
+            d = sys.m00[j, :n, :n] + dt / 2 * sys.c00[j, :n, :n] + dt * dt / 4 * sys.k00[j, :n, :n]
+            d_inv[j, :n, :n] = np.linalg.inv(d)
     points = np.asarray(points, float)
     if not np.allclose(points + points[::-1], sys.span, rtol=0, atol=1e-9 * sys.span):
         raise ValueError("kernel evaluation points must be symmetric about midspan")
     shapes = np.ascontiguousarray(sys.mode_shapes(points))
+    pred, beta, gamma = bridge_coefficients(sys)
+    mb = sys.modal_mass
+    md = Modes(float(sys.span), float(mb), 2.0 * sys.zeta * mb * sys.omega, mb * sys.omega**2,
+               np.arange(1, N + 1) * math.pi / sys.span, pred, beta, gamma)
+    vh = Vehicles(sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, np.asarray(state0[3], np.int64),
+                  sys.c00, sys.k00, d_inv)
+    ax = Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w)
+    rl = Rail(float(excitation.x_start), float(excitation.h), excitation.data)
     out = empty_peaks(P)
+    pk = Peaks(shapes, np.abs(shapes).max(axis=0), out["peak_deflection"], out["peak_acceleration"],
+               out["deflection_point"], out["acceleration_point"], out["deflection_step"],
+               out["acceleration_step"])
+    V, nmax = sys.m00.shape[0], sys.m00.shape[1]
+    wk = Work(np.empty((N, P)), np.empty((N, P)), np.empty((N, P)), np.empty((N, N)),
+              np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)),
+              np.zeros((V, N, nmax)), np.zeros((V, nmax, N)), np.zeros((V, nmax, N)),
+              np.zeros(V, np.bool_), np.empty(P), np.empty(P), np.empty(P),
+              np.empty(N), np.empty(N), np.empty(N), np.empty((2, P)))
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
-    pm, bet, gam = bridge_coefficients(sys)
-    bad = _kernel(sys.span, sys.speed, dt, sys.n_steps, sys.modal_mass, sys.omega, sys.zeta,
-            pm, bet, gam, sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, start, sys.c00, sys.k00, dinv,
-            sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w,
-            excitation.x_start, excitation.h, excitation.data, shapes,
-            ub, vb, ab, uv, vv, av,
-            out["peak_deflection"], out["peak_acceleration"], out["deflection_point"],
-            out["acceleration_point"], out["deflection_step"], out["acceleration_step"],
-            hist, 1 if record else 0, divergence_limit(sys))
+    bad, done = run(float(sys.speed), float(dt), int(sys.n_steps), float(sys.zeta), md, vh, ax, rl,
+                    st, pk, wk, hist,
+              1 if record else 0, divergence_limit(sys))
     if bad:
         raise NumericalError(
             f"integration diverged or became non-finite at t = {bad * dt:.4g} s "
             f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)")
+    out["steps"] = done
     if record:
         out["history"] = hist
     return out

@@ -21,6 +21,7 @@ from .bridge import Bridge
 from .errors import InputError
 from .irregularity import HarmonicProfiles, TabulatedProfile
 from .system import (
+    DEFAULT_INTEGRATOR,
     WheelInput,
     auto_time_step,
     build_system,
@@ -84,7 +85,7 @@ def simulate(
     backend: str = "numba",
     workers: int | None = None,
     batch: int = 256,
-    integrator: str = "newmark",
+    integrator: str = DEFAULT_INTEGRATOR,
     progress: Callable[[float], None] | None = None,
 ) -> xr.Dataset:
     """Peak bridge responses for every speed and profile, plus the perfect-rail reference.
@@ -177,7 +178,7 @@ class RailbridgeWarning(UserWarning):
 
 
 def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.ndarray,
-                   shortest_wavelength: float, integrator: str = "newmark",
+                   shortest_wavelength: float, integrator: str = DEFAULT_INTEGRATOR,
                    auto: bool = True) -> list[str]:
     """Stop on a time step that cannot resolve the system; list warnings otherwise.
 
@@ -190,16 +191,14 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
     """
     import warnings as _w
 
-    from .system import STEPS_PER_PERIOD, vehicle_frequency_max
+    from .system import STEPS_PER_PERIOD, resolved_frequency
 
     notes: list[str] = []
     f_bridge = float(bridge.frequencies[-1])
-    f_veh = vehicle_frequency_max(train)
     name = f"L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz"
     coarse: list[tuple[float, float, float, float]] = []
     for v, dt in zip(speeds, dts, strict=True):
-        f_rail = v / shortest_wavelength if shortest_wavelength > 0 else 0.0
-        f_max = max(f_bridge, f_veh, f_rail)
+        f_max = resolved_frequency(bridge, train, float(v), shortest_wavelength, integrator)
         n = 1.0 / (dt * f_max)
         if n < 4:
             raise InputError(
@@ -228,7 +227,7 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
 
 def time_steps(bridge: Bridge, train: Train, speeds, profiles: Profiles = None,
                time_step: float | str = "auto", steps_per_period: int | None = None,
-               integrator: str = "newmark", model: str = "interaction",
+               integrator: str = DEFAULT_INTEGRATOR, model: str = "interaction",
                check: bool = True) -> tuple[np.ndarray, list]:
     """The time step per speed [s] and the numerical warnings (see :func:`check_numerics`;
     ``check=False`` skips the checks and returns no warnings)."""
@@ -304,7 +303,7 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
                  time_step: float | str = "auto", steps_per_period: int | None = None,
                  approach: float = DEFAULT_APPROACH,
                  free_vibration: float = DEFAULT_FREE_VIBRATION,
-                 backend: str = "numba", integrator: str = "newmark") -> xr.Dataset:
+                 backend: str = "numba", integrator: str = DEFAULT_INTEGRATOR) -> xr.Dataset:
     """Deflection and acceleration histories at chosen points for one speed.
 
     Returns a Dataset with ``deflection(time, x, profile)`` [m] and

@@ -121,8 +121,9 @@ def _heartbeat(lock: Path, stop) -> None:
             return
 
 
-#: Version of the store layout; a store of another format is refused.
-STORE_FORMAT = 1
+#: Version of the store layout and of the numerical defaults behind it; a store of another
+#: format is refused. 2: exact-modal step rule of 20 steps per period (was 25).
+STORE_FORMAT = 2
 GRID_DIMS = ("span", "frequency", "mass", "damping", "quality")
 #: Room for a system's numerical warnings (JSON list) in the store.
 WARNING_CHARS = 1000

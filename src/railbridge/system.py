@@ -56,7 +56,9 @@ __all__ = [
 INTEGRATORS = ("newmark", "exact-modal")
 
 #: Default number of time steps per period of the fastest relevant vibration, per integrator.
-STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 25}
+STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 20}
+#: The default integrator of a run and of a study (see docs/model.md, "Time step").
+DEFAULT_INTEGRATOR = "exact-modal"
 
 
 @dataclass(frozen=True)
@@ -122,30 +124,47 @@ def vehicle_frequency_max(train: Train) -> float:
     return fmax
 
 
+#: Bridge frequencies the exact-modal step must sample ("f1", "30Hz", "f3", "fN"); see
+#: :func:`resolved_frequency`.
+EXACT_MODAL_BAND = "fN"
+
+
+def resolved_frequency(bridge: Bridge, train: Train, speed: float, shortest_wavelength: float,
+                       integrator: str = "newmark", band: str | None = None) -> float:
+    """The fastest vibration the time step must resolve [Hz].
+
+    ``newmark``: the largest of the highest bridge mode ``N^2 f1``, the highest vehicle
+    natural frequency (wheels fixed) and the irregularity's highest excitation frequency
+    ``v / lambda_min``; Newmark's period error grows with ``(omega dt)^2`` in every mode.
+
+    ``exact-modal``: the bare bridge modes are propagated exactly, so only the vehicles,
+    the excitation and the bridge response that the peak search must sample count:
+    ``band`` selects which bridge frequency that is (default :data:`EXACT_MODAL_BAND`).
+    """
+    f = bridge.frequencies
+    f_vehicle = vehicle_frequency_max(train)
+    f_rail = speed / shortest_wavelength if shortest_wavelength > 0 else 0.0
+    if integrator == "newmark":
+        f_bridge = float(f[-1])
+    else:
+        band = band or EXACT_MODAL_BAND
+        f_bridge = {"f1": f[0], "30Hz": min(f[-1], max(30.0, f[0])), "f3": f[min(2, f.size - 1)],
+                    "fN": f[-1]}[band]
+    return float(max(f_bridge, f_vehicle, f_rail))
+
+
 def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_wavelength: float,
-                   steps_per_period: int | None = None, integrator: str = "newmark") -> float:
-    """The automatic time step [s].
+                   steps_per_period: int | None = None,
+                   integrator: str = DEFAULT_INTEGRATOR) -> float:
+    """The automatic time step ``dt = 1 / (n f_max)`` [s].
 
-    ``dt = 1 / (n * f_max)`` where ``n = steps_per_period`` and ``f_max`` is the
-    largest of: the highest bridge mode ``N^2 f1``, the highest vehicle natural
-    frequency (wheels fixed), and the highest excitation frequency of the
-    irregularity ``v / lambda_min``. Newmark's average acceleration rule has a
-    period error of about ``(omega dt)^2 / 12`` (0.13 % at n = 50) and the peak of
-    a sampled sine is missed by at most ``1 - cos(pi / n)`` (0.2 % at n = 50).
-    On the case-study bridge n = 40 left changes of up to 0.52 % in peak
-    accelerations when dt was halved; n = 50 keeps them below 0.35 %.
-
-    With ``integrator="exact-modal"`` the bridge modes carry no period error and
-    only the coupling forces and the sampling of the peaks limit the step: the
-    default becomes n = 25, which matched Newmark at n = 50 within 0.3 % on
-    spans of 10-30 m at 30-90 m/s.
+    ``n = steps_per_period`` (default :data:`STEPS_PER_PERIOD` of the integrator) and
+    ``f_max`` from :func:`resolved_frequency`.
     """
     if steps_per_period is None:
         steps_per_period = STEPS_PER_PERIOD[integrator]
-    f_bridge = bridge.frequencies[-1]
-    f_vehicle = vehicle_frequency_max(train)
-    f_rail = speed / shortest_wavelength if shortest_wavelength > 0 else 0.0
-    return 1.0 / (steps_per_period * max(f_bridge, f_vehicle, f_rail))
+    return 1.0 / (steps_per_period
+                  * resolved_frequency(bridge, train, speed, shortest_wavelength, integrator))
 
 
 def bridge_coefficients(sys: CoupledSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -283,7 +302,9 @@ def wheel_input(profiles: HarmonicProfiles | TabulatedProfile | None, x_min: flo
     parts = []
     if reference:
         parts.append(np.zeros((3, n, 1)))
-    if profiles is not None and profiles.n_profiles:
+    if isinstance(profiles, HarmonicProfiles) and profiles.n_profiles:
+        parts.append(profiles.evaluate_grid(float(x_min), float(h), n))
+    elif profiles is not None and profiles.n_profiles:
         parts.append(np.stack([profiles.evaluate(x, d) for d in range(3)]))
     data = np.ascontiguousarray(np.concatenate(parts, axis=2))
     return WheelInput(float(x_min), float(h), data)

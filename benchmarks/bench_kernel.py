@@ -1,0 +1,80 @@
+"""Benchmark the compiled kernel against the dense NumPy path on the same inputs.
+
+Prints, in one run: the kernel's profile-steps per second on the case-study bridge
+(Railjet-like train, 150 profiles + reference, a few speeds, one thread) and its speed-up
+over :func:`railbridge.system.integrate_numpy` (the plain dense Newmark path, one analysis at
+a time) on a few short analyses, so the gain is a ratio measured on this machine today.
+
+Usage: python benchmarks/bench_kernel.py [--repeats 3] [--integrator exact-modal]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from railbridge import kernel
+from railbridge.bridge import Bridge
+from railbridge.irregularity import german_spectrum, harmonic_profiles
+from railbridge.simulate import _grid_step, track_range
+from railbridge.system import auto_time_step, build_system, initial_state, integrate_numpy, wheel_input
+from railbridge.trains import Train, get_train
+
+
+def setup(bridge, train, speed, profiles, integrator, dt=None):
+    dt = dt or auto_time_step(bridge, train, speed, 2.0, None, integrator)
+    sys = build_system(bridge, train, speed, dt, 10.0, 1.0, integrator)
+    ex = wheel_input(profiles, *track_range(bridge, train, 10.0, speed * dt), _grid_step(profiles))
+    return sys, ex, initial_state(sys, profiles, ex)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--integrator", default="newmark")
+    args = ap.parse_args()
+    bridge = Bridge(30.0, 9.47e5, 3.15, 0.01, 5)
+    train = get_train("railjet")
+    pts = np.linspace(0, 30.0, 61)
+    prof = harmonic_profiles(german_spectrum(1.0), 150, seed=2019)
+    cases = [setup(bridge, train, v, prof, args.integrator) for v in (40.0, 68.0, 84.0)]
+    kernel.integrate(*cases[0], pts)  # compile / load the cache
+    rates = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        steps = 0
+        for sys, ex, s0 in cases:
+            kernel.integrate(sys, ex, s0, pts)
+            steps += sys.n_steps * ex.n_profiles
+        rates.append(steps / (time.perf_counter() - t0))
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")
+    print(f"kernel ({args.integrator}, case study, 151 columns, 3 speeds, one thread): "
+          f"{statistics.median(rates):.3e} profile-steps/s (median of {args.repeats})")
+
+    # Kernel vs the dense NumPy path, same inputs, one analysis per profile as that path
+    # would be used: two coaches, 2 profiles, 68 m/s, a short run.
+    short = Train("two coaches", get_train("railjet").vehicles[1:3])
+    few = harmonic_profiles(german_spectrum(1.0), 2, seed=1)
+    sys, ex, s0 = setup(bridge, short, 68.0, few, args.integrator)
+    kernel.integrate(sys, ex, s0, pts)
+    tk, tn = [], []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        kernel.integrate(sys, ex, s0, pts)
+        tk.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        integrate_numpy(sys, ex, s0, pts)
+        tn.append(time.perf_counter() - t0)
+    k, n = statistics.median(tk), statistics.median(tn)
+    print(f"dense NumPy path vs kernel ({sys.n_steps} steps x {ex.n_profiles} columns, two coaches): "
+          f"{n:.2f} s vs {k * 1e3:.1f} ms, speed-up {n / k:.0f}x")
+
+
+if __name__ == "__main__":
+    main()
