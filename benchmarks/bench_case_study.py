@@ -1,7 +1,9 @@
 """Benchmark: the paper's case study, 150 profiles + reference, 81 speeds 10-90 m/s.
 
-Prints wall time (median of several repeats), the time-step rule and profile-steps
-per second. Usage: python benchmarks/bench_case_study.py [--repeats 3] [--workers N]
+Simulation only (``simulate``), with the default exact-modal integrator and with Newmark
+in the same run: wall time (median of several repeats), the time-step rule and nominal
+profile-steps per second (the early end of the free vibration makes real runs shorter).
+Usage: python benchmarks/bench_case_study.py [--repeats 3] [--workers N]
 """
 
 from __future__ import annotations
@@ -31,24 +33,27 @@ def main() -> None:
     train = get_train("railjet")
     speeds = np.arange(10.0, 90.0 + 1e-9, 1.0)
     profiles = harmonic_profiles(german_spectrum(1.0), args.profiles, seed=2019)
-    # warm-up: compile the kernel (cached on disk afterwards)
-    simulate(bridge, train, [90.0], harmonic_profiles(german_spectrum(1.0), 2, seed=0))
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        ds = simulate(bridge, train, speeds, profiles, workers=args.workers)
-        times.append(time.perf_counter() - t0)
-    steps = sum(build_system(bridge, train, v, float(dt), 10.0, 1.0).n_steps
-                for v, dt in zip(speeds, ds.time_step.values, strict=True))
-    med = statistics.median(times)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
-    print(f"time step rule: dt = 1 / ({STEPS_PER_PERIOD['newmark']} * max(f_N bridge, f vehicle, "
-          f"v / lambda_min)); dt = {ds.time_step.values.min() * 1e3:.4f} .. "
-          f"{ds.time_step.values.max() * 1e3:.4f} ms")
-    print(f"steps over all speeds: {steps}, profiles incl. reference: {args.profiles + 1}")
-    print(f"wall times [s]: {', '.join(f'{t:.1f}' for t in times)}; median {med:.1f} s")
-    print(f"profile-steps per second: {steps * (args.profiles + 1) / med:.3e}")
+    medians = {}
+    for integ in ("exact-modal", "newmark"):
+        # warm-up: compile the kernel (cached on disk afterwards)
+        simulate(bridge, train, [90.0], harmonic_profiles(german_spectrum(1.0), 2, seed=0),
+                 integrator=integ)
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            ds = simulate(bridge, train, speeds, profiles, workers=args.workers, integrator=integ)
+            times.append(time.perf_counter() - t0)
+        steps = sum(build_system(bridge, train, v, float(dt), 10.0, 1.0).n_steps
+                    for v, dt in zip(speeds, ds.time_step.values, strict=True))
+        med = medians[integ] = statistics.median(times)
+        print(f"{integ}: dt = 1 / ({STEPS_PER_PERIOD[integ]} * max(f_N bridge, f vehicle, "
+              f"v / lambda_min)) = {ds.time_step.values.min() * 1e3:.4f} ms; {steps} steps over all "
+              f"speeds x {args.profiles + 1} columns; wall times [s]: "
+              f"{', '.join(f'{t:.1f}' for t in times)}; median {med:.1f} s; "
+              f"{steps * (args.profiles + 1) / med:.3e} nominal profile-steps/s")
+    print(f"exact-modal (default) vs Newmark: {medians['newmark'] / medians['exact-modal']:.2f}x faster")
 
 
 if __name__ == "__main__":

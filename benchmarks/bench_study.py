@@ -23,36 +23,61 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from railbridge.study import format_seconds, plan, preset, run_study, run_system, systems
+from railbridge.study import (
+    format_seconds,
+    plan,
+    preset,
+    run_study,
+    run_system,
+    system_steps,
+    systems,
+)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--skip-system", action="store_true")
+    ap.add_argument("--skip-system", action="store_true", help="skip the measured systems")
+    ap.add_argument("--skip-quick", action="store_true")
     args = ap.parse_args()
 
     paper = preset("paper")
-    for integ in ("newmark", "exact-modal"):
-        spec = dataclasses.replace(paper, integrator=integ)
+    for spec in (paper, dataclasses.replace(paper, integrator="newmark"), preset("convergence")):
         p = plan(spec)
         spans = ", ".join(f"{k} m: {format_seconds(v)}" for k, v in p["seconds_by_span"].items())
-        print(f"paper preset, {integ}: {p['time_steps']:.3e} steps, "
-              f"{p['steps_per_second_one_core']:.3e} steps/s/core -> projected "
-              f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers")
-        print(f"  by span: {spans}")
-    proj = p
+        print(f"{spec.name} preset, {spec.integrator}: {p['time_steps']:.3e} steps, "
+              f"{p['steps_per_second_one_core']:.3e} steps/s/core with {p['workers']} cores busy "
+              f"(calibrated on {' and '.join(p['calibration'])}) -> projected "
+              f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers", flush=True)
+        print(f"  by span: {spans}", flush=True)
+        if spec is paper:
+            proj = p
 
     if not args.skip_system:
-        s = max((x for x in systems(paper) if x.span == min(paper.spans)), key=lambda x: x.frequency)
-        t0 = time.perf_counter()
-        run_system(paper, s)
-        el = time.perf_counter() - t0
-        n_span = sum(1 for x in systems(paper) if x.span == s.span)
-        per = proj["seconds_by_span"][f"{s.span:g}"] * proj["workers"] / n_span
-        print(f"one system (L = {s.span:g} m, f1 = {s.frequency:.2f} Hz, all 81 speeds x 150 "
-              f"profiles): {el:.1f} s measured, {per:.1f} s projected (span average)")
+        # One measured system of each span (its middle frequency and mass) and the costliest
+        # (stiffest 10 m), run two at a time so that both cores are busy as in a study.
+        from concurrent.futures import ThreadPoolExecutor
 
+        sy = systems(paper)
+        picks = [max(sy, key=lambda x: (-x.span, x.frequency))]
+        for span in paper.spans:
+            picks.append(next(x for x in sy if x.span == span and x.index[1] == 2 and x.index[2] == 1))
+
+        def measure(s):
+            t0 = time.perf_counter()
+            run_system(paper, s)
+            return time.perf_counter() - t0
+
+        with ThreadPoolExecutor(proj["workers"]) as pool:
+            measured = list(pool.map(measure, picks))
+        for s, el in zip(picks, measured, strict=True):
+            pr = (system_steps(paper, s) / proj["steps_per_second_one_core"]
+                  + proj["setup_seconds_per_system"]) * 1.02
+            print(f"system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz (81 speeds x 150 profiles, "
+                  f"cores busy): {el:.1f} s measured, {pr:.1f} s projected ({el / pr:.2f})", flush=True)
+
+    if args.skip_quick:
+        return
     quick = preset("quick")
     walls: dict[int, list[float]] = {1: [], 2: []}
     overhead = []

@@ -10,7 +10,7 @@ def test_stiffness_frequency_round_trip():
     b = Bridge(30.0, 9.47e5, 3.15, 0.01, 5)
     b2 = Bridge.from_stiffness(30.0, 9.47e5, b.bending_stiffness)
     assert b2.frequency == pytest.approx(3.15, rel=1e-12)
-    # FACTS §1: EI = mu (2 pi f1)^2 (L / pi)^4
+    # Paper §2.2: EI = mu (2 pi f1)^2 (L / pi)^4
     mu = 9.47e5 / 30
     assert bending_stiffness(30.0, 9.47e5, 3.15) == pytest.approx(
         mu * (2 * math.pi * 3.15) ** 2 * (30 / math.pi) ** 4, rel=1e-14)

@@ -1,4 +1,4 @@
-"""EN 1991-2 quantities against the check values quoted in FACTS.md §2."""
+"""EN 1991-2 quantities against the check values quoted in the paper (§2.1, §3.3)."""
 
 import json
 
@@ -39,7 +39,7 @@ def test_table_6_6_damping():
 def test_phi_and_chi_ec():
     # Shortest bridges of the paper's grid: chi_EC from 1.21 (lower EN frequency) ...
     assert float(chi_ec(10.0, float(frequency_lower(10.0)), 90.0)) == pytest.approx(1.21, abs=0.005)
-    # ... upward; at the EN upper bound (16.93 Hz) the formula gives 1.64 (FACTS quotes 1.62
+    # ... upward; at the EN upper bound (16.93 Hz) the formula gives 1.64 (the paper quotes 1.62
     # as the paper's upper value, which corresponds to n0 = 16.5 Hz).
     assert float(chi_ec(10.0, 16.5, 90.0)) == pytest.approx(1.62, abs=0.005)
     # alpha = v / 22 below 22 m/s

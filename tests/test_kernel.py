@@ -19,8 +19,10 @@ def _compare(bridge, train, speed, profiles, dt, approach=5.0, free=0.1):
     b = kernel.integrate(sys, ex, s0, pts, record=True)
     for key in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(b[key], a[key], rtol=1e-9)
-    for key in ("deflection_point", "deflection_step", "acceleration_point", "acceleration_step"):
+    for key in ("deflection_point", "acceleration_point"):
         np.testing.assert_array_equal(b[key], a[key])
+    for key in ("deflection_time", "acceleration_time"):
+        np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12)
     scale = np.abs(a["history"]).max(axis=(0, 2, 3), keepdims=True)
     np.testing.assert_allclose(b["history"] / scale, a["history"] / scale, rtol=0, atol=1e-9)
 
@@ -88,8 +90,8 @@ def test_early_end_of_free_vibration_changes_no_peak(case_bridge):
     short = kernel.integrate(sys, ex, s0, pts)
     full = kernel.integrate(sys, ex, s0, pts, record=True)
     assert short["steps"] < 0.9 * sys.n_steps and full["steps"] == sys.n_steps
-    for key in ("peak_deflection", "peak_acceleration", "deflection_point", "deflection_step",
-                "acceleration_point", "acceleration_step"):
+    for key in ("peak_deflection", "peak_acceleration", "deflection_point", "deflection_time",
+                "acceleration_point", "acceleration_time"):
         np.testing.assert_array_equal(short[key], full[key])
 
 
@@ -104,6 +106,8 @@ def test_peak_bound_never_skips_a_peak(case_bridge):
     pts = np.linspace(0, case_bridge.span, 61)
     a = integrate_numpy(sys, ex, s0, pts)
     b = kernel.integrate(sys, ex, s0, pts)
-    for key in ("deflection_point", "deflection_step", "acceleration_point", "acceleration_step"):
+    for key in ("deflection_point", "acceleration_point"):
         np.testing.assert_array_equal(b[key], a[key])
+    for key in ("deflection_time", "acceleration_time"):
+        np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12)
     np.testing.assert_allclose(b["peak_acceleration"], a["peak_acceleration"], rtol=1e-9)

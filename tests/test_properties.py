@@ -84,10 +84,15 @@ def test_mode_count_convergence(railjet, speed):
 
 
 def test_energy_balance_undamped_moving_forces():
-    """Newmark's rule conserves the discrete energy: work in = energy left after the train."""
+    """Newmark's rule conserves the discrete energy: work in = energy left after the train.
+
+    The axles cross the supports at multiples of 4/37 s; with dt = (4/37)/100 every crossing
+    falls on a step boundary, so no step is split (eq. M19) and the work is the trapezoid
+    sum over the steps."""
     bridge = Bridge(20.0, 4e5, 5.0, 0.0, 4)
     train = Train("mf", (MovingForce(20.0, (2.0, 6.0, 14.0, 18.0), (1.5e5,) * 4),))
-    sys = build_system(bridge, train, 37.0, 1e-3, approach=0.0, free_vibration=0.5)
+    sys = build_system(bridge, train, 37.0, 4.0 / 37.0 / 100, approach=0.0, free_vibration=0.5,
+                       integrator="newmark")
     ex = wheel_input(None, -40.0, 60.0, 0.5)
     out = integrate_numpy(sys, ex, initial_state(sys, None, ex), np.linspace(0, 20, 5), record=True)
     q, qd = out["history"][:, 0, :, 0], out["history"][:, 1, :, 0]

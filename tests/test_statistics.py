@@ -97,7 +97,7 @@ def test_chi_square_p_values_uniform_under_the_null():
 
 
 def test_chi_sls_hand_values():
-    # FACTS §4: normal mu + 3.0902 sigma; log-normal exp(m + 3.0902 s).
+    # Paper eqs. (19)-(21): normal mu + 3.0902 sigma; log-normal exp(m + 3.0902 s).
     assert chi_sls_normal(1.02, 0.05) == pytest.approx(1.02 + 3.0902 * 0.05, abs=1e-4)
     mu, sd = 2.0, 0.6
     s2 = np.log(1 + (sd / mu) ** 2)

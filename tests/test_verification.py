@@ -1,4 +1,4 @@
-"""Verification against closed forms and published benchmarks (FACTS.md §7)."""
+"""Verification against closed forms (Frýba 1999) and published benchmarks (Cantero, VBI-2D)."""
 
 import numpy as np
 import pytest
@@ -175,3 +175,27 @@ def test_automatic_step_within_half_percent_of_converged_reference(railjet, span
         ref = simulate(bridge, railjet, [v], prof, integrator="newmark", time_step=1 / (200 * f_max))
         for k in ("peak_deflection", "peak_acceleration", "reference_peak_acceleration"):
             np.testing.assert_allclose(auto[k].values, ref[k].values, rtol=5e-3)
+
+
+def test_sub_steps_at_support_crossings_follow_the_force_kink():
+    """One moving force on the case-study beam, 10 steps per period of the highest mode and a
+    step that does not divide the crossing times: with sub-steps ending at the entry and the
+    exit (eq. M19) the peak acceleration is within 0.2 % of Newmark at a 16 times finer step
+    (without them it was 0.75 % off in the modal state, a rounding-free kink error)."""
+    from railbridge.bridge import Bridge
+    from railbridge.system import build_system, support_crossings
+    from railbridge.trains import Train
+    from railbridge.vehicles import MovingForce
+
+    bridge = Bridge(30.0, 9.47e5, 3.15, 0.005, 5)
+    train = Train("one", (MovingForce(1.0, (0.5,), (1.7e5,)),))
+    k = round(0.5 * 78.75 * 10)
+    dt = 0.5 / k * (1 + 0.37 / k)
+    sys = build_system(bridge, train, 60.0, dt, 0.0, 0.5, "exact-modal")
+    np.testing.assert_allclose(support_crossings(sys), [0.5], rtol=1e-12)  # the exit only
+    coarse = simulate(bridge, train, [60.0], None, time_step=dt, approach=0.0,
+                      free_vibration=0.5, integrator="exact-modal")
+    fine = simulate(bridge, train, [60.0], None, time_step=dt / 16, approach=0.0,
+                    free_vibration=0.5, integrator="newmark")
+    np.testing.assert_allclose(coarse.reference_peak_acceleration, fine.reference_peak_acceleration,
+                               rtol=2e-3)

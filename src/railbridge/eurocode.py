@@ -5,7 +5,7 @@ References
 .. [1] EN 1991-2:2003, Actions on structures - Part 2: Traffic loads on bridges,
    §6.4.4 (Fig. 6.10, frequency limits), §6.4.6.3.1 (Table 6.6, damping),
    §6.4.6.3.1 (additional damping, Fig. 6.15), Annex C (irregularity factor phi''),
-   §6.4.6.5 (deck acceleration limits). Formulas as quoted in FACTS.md §2.
+   §6.4.6.5 (deck acceleration limits); the paper §2.1, eq. (1), for the enhancement φ.
 .. [2] Paper, eq. (1): phi = alpha/100 [56 e^{-(L/10)^2} + 50 (L n0 / 80 - 1) e^{-(L/20)^2}].
 """
 

@@ -8,15 +8,15 @@ the approach.
 Spectra are one-sided in the spatial circular frequency ``Omega = 2 pi / lambda``
 [rad/m]. Each carries its own normalisation: the profile variance is
 ``variance_factor * integral S(Omega) dOmega`` over the band. For the German
-spectrum as used by the paper the factor is ``1 / (2 pi)`` (FACTS.md §3, which
-gives the 1.14 / 1.55 / 1.87 mm standard deviations); for the FRA spectra it is
+spectrum as used by the paper the factor is ``1 / (2 pi)`` (it gives the paper's
+1.14 / 1.55 / 1.87 mm standard deviations, §2.5); for the FRA spectra it is
 1 (the usual US convention). Never mix constants of two conventions.
 
 References
 ----------
 .. [1] Claus, H., Schiehlen, W. (1998). Modeling and simulation of railway bogie
    structural vibrations. Vehicle System Dynamics 29(S1), 538-552.
-.. [2] Paper text §2.5, eqs. (11)-(12); FACTS.md §3.
+.. [2] Paper text §2.5, eqs. (11)-(12).
 .. [3] Hamid, A., Yang, T.-L. (1981), FRA track classes (as quoted in Frýba 1996).
 """
 
@@ -52,7 +52,7 @@ GERMAN_QR1 = 15.861e-7
 GERMAN_OMEGA_C = 0.8246  # rad/m
 GERMAN_OMEGA_R = 0.0206  # rad/m
 
-#: FRA class 1..6 roughness A_v [cm^2 rad/m] (FACTS.md §3).
+#: FRA class 1..6 roughness A_v [cm^2 rad/m] [3]_.
 FRA_AV_CM2 = {1: 1.2107, 2: 1.0181, 3: 0.6816, 4: 0.5376, 5: 0.2095, 6: 0.0339}
 FRA_OMEGA_C = 0.8245  # rad/m
 FRA_K = 0.25
@@ -166,7 +166,7 @@ class HarmonicProfiles:
     """Random profiles by harmonic superposition, one row of phases per profile.
 
     ``r_p(x) = sum_j A_j cos(Omega_j x + phi_pj)``, paper eq. (12) with the
-    amplitudes normalised as in FACTS.md §3.
+    amplitudes normalised so that the variance is the paper's (§2.5).
 
     Attributes
     ----------

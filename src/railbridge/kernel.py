@@ -28,6 +28,9 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``update_peaks``       (M15-M16)  running max |w| and |w''| over the points, searched only for
                                   profiles whose bound B exceeds their running peak
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
+``substep``            (M19)      all the stages above for one (sub-)step; a step containing
+                                  support crossings is split there (``modes_for_step``,
+                                  ``vehicles_for_step`` give that sub-step's coefficients)
 ``record``             --         modal history (optional)
 =====================  =========  ==========================================================
 
@@ -56,6 +59,7 @@ from .system import (
     bridge_coefficients,
     divergence_limit,
     empty_peaks,
+    support_crossings,
 )
 
 __all__ = ["integrate"]
@@ -82,6 +86,7 @@ class Vehicles(NamedTuple):
     axle_lo: np.ndarray  # (V,) first axle of each vehicle
     axle_hi: np.ndarray  # (V,) one past its last axle
     start: np.ndarray  # (V,) last step on the approach (closed-form state up to it)
+    m00: np.ndarray  # (V, n, n) M00 [kg]
     c00: np.ndarray  # (V, n, n) C00 [N s/m]
     k00: np.ndarray  # (V, n, n) K00 [N/m]
     d_inv: np.ndarray  # (V, n, n) D^-1, D = M00 + dt/2 C00 + dt^2/4 K00 [1/kg]
@@ -127,8 +132,8 @@ class Peaks(NamedTuple):
     a: np.ndarray  # (P,) peak |w''| [m/s^2]
     w_point: np.ndarray  # (P,) index of the point of the peak
     a_point: np.ndarray
-    w_step: np.ndarray  # (P,) step of the peak
-    a_step: np.ndarray
+    w_time: np.ndarray  # (P,) time of the peak [s]
+    a_time: np.ndarray
 
 
 class Work(NamedTuple):
@@ -412,7 +417,7 @@ def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, 
 
 
 @_jit
-def update_peaks(step: int, pk: Peaks, st: State, wk: Work) -> None:
+def update_peaks(t: float, pk: Peaks, st: State, wk: Work) -> None:
     """Running peaks of |w| and |w''| over the points (eqs. M15-M16).
 
     The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
@@ -436,13 +441,13 @@ def update_peaks(step: int, pk: Peaks, st: State, wk: Work) -> None:
             if val > pk.w[p]:
                 pk.w[p] = val
                 pk.w_point[p] = at
-                pk.w_step[p] = step
+                pk.w_time[p] = t
         if ba[p] > pk.a[p]:
             val, at = peak_over_points(pk.shapes, st.ddq, p)
             if val > pk.a[p]:
                 pk.a[p] = val
                 pk.a_point[p] = at
-                pk.a_step[p] = step
+                pk.a_time[p] = t
 
 
 @_jit
@@ -468,6 +473,96 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
 
 
 @_jit
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix: scaling and squaring of an 18-term Taylor sum
+    (truncation below 1e-20 once the scaled norm is at most 1/2)."""
+    n = a.shape[0]
+    norm = 0.0
+    for i in range(n):
+        row = 0.0
+        for j in range(n):
+            row += abs(a[i, j])
+        norm = max(norm, row)
+    squarings = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
+    x = a / 2.0**squarings
+    result = np.eye(n)
+    term = np.eye(n)
+    for k in range(1, 19):
+        term = term @ x / k
+        result += term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+@_jit
+def modes_for_step(md: Modes, h: float, exact: bool) -> Modes:
+    """The modal coefficients of (M9), (M11), (M14) for a step of h [s]."""
+    N = md.kappa.shape[0]
+    pred = np.zeros((N, 2, 3))
+    beta = np.empty(N)
+    gamma = np.empty(N)
+    for n in range(N):
+        if not exact:
+            pred[n, 0, 0], pred[n, 0, 1], pred[n, 0, 2] = 1.0, h, 0.25 * h * h
+            pred[n, 1, 1], pred[n, 1, 2] = 1.0, 0.5 * h
+            beta[n], gamma[n] = 0.25 * h * h, 0.5 * h
+            continue
+        m, c, k = md.m, md.c[n], md.k[n]
+        aug = np.zeros((4, 4))
+        aug[0, 1] = 1.0
+        aug[1, 0], aug[1, 1], aug[1, 2] = -k / m, -c / m, 1.0 / m
+        aug[2, 3] = 1.0
+        ph = expm(aug * h)
+        g1 = ph[:2, 3] / h  # response to F_{n+1}
+        g0 = ph[:2, 2] - g1  # response to F_n
+        hm = np.linalg.inv(np.eye(2) - np.outer(g1, np.array([k, c])))
+        pred[n, :, 0] = hm @ (ph[:2, 0] + g0 * k)
+        pred[n, :, 1] = hm @ (ph[:2, 1] + g0 * c)
+        pred[n, :, 2] = hm @ (g0 * m)
+        bg = hm @ (g1 * m)
+        beta[n], gamma[n] = bg[0], bg[1]
+    return Modes(md.span, md.m, md.c, md.k, md.kappa, pred, beta, gamma)
+
+
+@_jit
+def vehicles_for_step(vh: Vehicles, h: float) -> Vehicles:
+    """The vehicles with ``D^-1`` for a step of h [s] (M12)."""
+    d_inv = np.zeros_like(vh.d_inv)
+    for j in range(vh.n_int.shape[0]):
+        n = vh.n_int[j]
+        if n:
+            d = vh.m00[j, :n, :n] + 0.5 * h * vh.c00[j, :n, :n] + 0.25 * h * h * vh.k00[j, :n, :n]
+            d_inv[j, :n, :n] = np.linalg.inv(d)
+    return Vehicles(vh.n_int, vh.offset, vh.axle_lo, vh.axle_hi, vh.start, vh.m00, vh.c00,
+                    vh.k00, d_inv)
+
+
+@_jit
+def substep(t: float, h: float, v: float, first: int, last: int, md: Modes, vh: Vehicles,
+            ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work) -> None:
+    """One (sub-)step ``t - h -> t`` of all stages (M9-M16); an axle acts on the bridge
+    when it is on it at the step's midpoint."""
+    predict_modes(md, st, wk)
+    for j in range(first, last):
+        predict_vehicle(j, vh, st, wk, h)
+    for j in range(first, last):
+        for i in range(vh.axle_lo[j], vh.axle_hi[j]):
+            xi = ax.x0[i] + v * t
+            x_mid = xi - 0.5 * v * h
+            on = x_mid >= 0.0 and x_mid <= md.span
+            cell = wheel_input(xi, on, v, md, rl, wk)
+            add_axle(i, j, on, cell, v, h, md, vh, ax, rl, wk)
+    for j in range(first, last):
+        condense_vehicle(j, vh, wk)
+    solve_modes(wk, st.ddq)
+    for j in range(first, last):
+        correct_vehicle(j, vh, st, wk, h)
+    correct_modes(md, st, wk)
+    update_peaks(t, pk, st, wk)
+
+
+@_jit
 def record(r: int, st: State, hist: np.ndarray) -> None:
     N, P = st.q.shape
     for n in range(N):
@@ -487,44 +582,50 @@ def finite_and_bounded(q: np.ndarray, limit: float) -> bool:
 
 
 @_jit
-def run(v: float, dt: float, n_steps: int, zeta: float, md: Modes, vh: Vehicles, ax: Axles,
-        rl: Rail, st: State, pk: Peaks, wk: Work, hist: np.ndarray, rec_every: int,
-        limit: float) -> tuple[int, int]:
-    """Integrate up to ``n_steps`` steps.
+def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.ndarray,
+        md: Modes, vh: Vehicles, ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work,
+        hist: np.ndarray, rec_every: int, limit: float) -> tuple[int, int]:
+    """Integrate up to ``n_steps`` steps of ``dt`` [s].
 
-    Returns ``(bad, done)``: ``bad`` is 0, or the first step whose state is non-finite or
-    beyond ``limit`` (a diverged integration); ``done`` the steps integrated.
-
-    Without a recorded history the run ends early once every axle has left the bridge
-    and the free vibration can no longer raise any peak (eq. M17).
+    A step that contains support crossings (``events`` [s], sorted) is split into
+    sub-steps ending at them (M19). Returns ``(bad, done)``: ``bad`` is 0, or the first
+    step whose state is non-finite or beyond ``limit`` (a diverged integration);
+    ``done`` the steps integrated. Without a recorded history the run ends early once
+    every axle has left the bridge and the free vibration can no longer raise any peak
+    (M17).
     """
     V = vh.n_int.shape[0]
     first = 0  # first vehicle still able to act on the bridge
     last = 0  # one past the last vehicle being integrated
+    ev = 0
+    tol = 1e-9 * dt
     if rec_every > 0:
         record(0, st, hist)
     for step in range(1, n_steps + 1):
-        t = step * dt
-        while first < V and ax.x0[vh.axle_hi[first] - 1] + v * t > md.span:
-            first += 1
+        t0 = (step - 1) * dt
+        t1 = step * dt
         while last < V and vh.start[last] < step:
             last += 1
-        predict_modes(md, st, wk)
-        for j in range(first, last):
-            predict_vehicle(j, vh, st, wk, dt)
-        for j in range(first, last):
-            for i in range(vh.axle_lo[j], vh.axle_hi[j]):
-                xi = ax.x0[i] + v * t
-                on = xi >= 0.0 and xi <= md.span
-                cell = wheel_input(xi, on, v, md, rl, wk)
-                add_axle(i, j, on, cell, v, dt, md, vh, ax, rl, wk)
-        for j in range(first, last):
-            condense_vehicle(j, vh, wk)
-        solve_modes(wk, st.ddq)
-        for j in range(first, last):
-            correct_vehicle(j, vh, st, wk, dt)
-        correct_modes(md, st, wk)
-        update_peaks(step, pk, st, wk)
+        while ev < events.shape[0] and events[ev] <= t0 + tol:
+            ev += 1
+        ta = t0
+        while ev < events.shape[0] and events[ev] < t1 - tol:
+            tb = events[ev]
+            ev += 1
+            h = tb - ta
+            while first < V and ax.x0[vh.axle_hi[first] - 1] + v * (tb - h) > md.span:
+                first += 1
+            substep(tb, h, v, first, last, modes_for_step(md, h, exact), vehicles_for_step(vh, h),
+                    ax, rl, st, pk, wk)
+            ta = tb
+        h = t1 - ta
+        while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
+            first += 1
+        if ta == t0:
+            substep(t1, dt, v, first, last, md, vh, ax, rl, st, pk, wk)
+        else:
+            substep(t1, h, v, first, last, modes_for_step(md, h, exact), vehicles_for_step(vh, h),
+                    ax, rl, st, pk, wk)
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
         if rec_every > 0 and step % rec_every == 0:
@@ -558,7 +659,7 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     -------
     dict
         ``peak_deflection`` [m] and ``peak_acceleration`` [m/s^2] per profile, the
-        index of the point and of the step where each occurred, ``steps`` integrated
+        index of the point and the time [s] where each occurred, ``steps`` integrated
         (fewer than ``sys.n_steps`` when the free vibration ended early) and ``history``.
     """
     N, P = sys.n_modes, excitation.n_profiles
@@ -583,13 +684,13 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     md = Modes(float(sys.span), float(mb), 2.0 * sys.zeta * mb * sys.omega, mb * sys.omega**2,
                np.arange(1, N + 1) * math.pi / sys.span, pred, beta, gamma)
     vh = Vehicles(sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, np.asarray(state0[3], np.int64),
-                  sys.c00, sys.k00, d_inv)
+                  sys.m00, sys.c00, sys.k00, d_inv)
     ax = Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w)
     rl = Rail(float(excitation.x_start), float(excitation.h), excitation.data)
     out = empty_peaks(P)
     pk = Peaks(shapes, np.abs(shapes).max(axis=0), out["peak_deflection"], out["peak_acceleration"],
-               out["deflection_point"], out["acceleration_point"], out["deflection_step"],
-               out["acceleration_step"])
+               out["deflection_point"], out["acceleration_point"], out["deflection_time"],
+               out["acceleration_time"])
     V, nmax = sys.m00.shape[0], sys.m00.shape[1]
     wk = Work(np.empty((N, P)), np.empty((N, P)), np.empty((N, P)), np.empty((N, N)),
               np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)),
@@ -597,9 +698,9 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
               np.zeros(V, np.bool_), np.empty(P), np.empty(P), np.empty(P),
               np.empty(N), np.empty(N), np.empty(N), np.empty((2, P)))
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
-    bad, done = run(float(sys.speed), float(dt), int(sys.n_steps), float(sys.zeta), md, vh, ax, rl,
-                    st, pk, wk, hist,
-              1 if record else 0, divergence_limit(sys))
+    bad, done = run(float(sys.speed), float(dt), int(sys.n_steps), float(sys.zeta),
+                    sys.integrator == "exact-modal", support_crossings(sys), md, vh, ax, rl, st, pk,
+                    wk, hist, 1 if record else 0, divergence_limit(sys))
     if bad:
         raise NumericalError(
             f"integration diverged or became non-finite at t = {bad * dt:.4g} s "

@@ -48,7 +48,13 @@ def plot_spectra(ds: xr.Dataset, path: str | Path, max_samples: int = 150) -> li
             peaks = ds[f"peak_{q}"].values * scale
             n = min(peaks.shape[1], max_samples)
             if n:
-                ax.plot(v, peaks[:, :n], color="0.75", lw=0.4, alpha=0.5, zorder=1)
+                # One collection instead of n lines: drawing and PDF writing stay fast.
+                from matplotlib.collections import LineCollection
+
+                segs = np.stack([np.broadcast_to(v[:, None], peaks[:, :n].shape), peaks[:, :n]],
+                                axis=-1).transpose(1, 0, 2)
+                ax.add_collection(LineCollection(segs, colors="0.75", linewidths=0.4, alpha=0.5,
+                                                 zorder=1, rasterized=True))
                 ax.plot([], [], color="0.75", lw=0.8, label=f"samples ({n} shown)")
                 m, s = stats[f"mean_{q}"].values * scale, stats[f"std_{q}"].values * scale
                 ax.plot(v, m, "o-", ms=2.5, color="C1", label="mean μ", zorder=3)

@@ -258,7 +258,7 @@ def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) ->
 
     pw, pa = gather("peak_deflection"), gather("peak_acceleration")
     xw, xa = x_pts[gather("deflection_point")], x_pts[gather("acceleration_point")]
-    tw, ta = gather("deflection_step") * dts[:, None], gather("acceleration_step") * dts[:, None]
+    tw, ta = gather("deflection_time"), gather("acceleration_time")
     if model == "moving-force" and n_prof:
         pw, pa, xw, xa, tw, ta = (np.repeat(a[:, :1], n_prof + 1, axis=1)
                                   for a in (pw, pa, xw, xa, tw, ta))

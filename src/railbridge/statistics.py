@@ -11,7 +11,7 @@
 
 References
 ----------
-.. [1] Paper §3.2-§4 and FACTS.md §4.
+.. [1] Paper §3.2-§4, eqs. (13)-(21).
 """
 
 from __future__ import annotations

@@ -418,8 +418,14 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     return res.expand_dims({d: 1 for d in GRID_DIMS})
 
 
-def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]]) -> list[tuple]:
-    """Dask task: compute some systems, write each region, then flag it done."""
+def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]],
+                threads: int = 1) -> list[tuple]:
+    """Dask task: compute some systems, write each region, then flag it done.
+
+    ``threads`` runs a system's speeds in that many threads (the last tasks use every
+    core, so a lone final task does not leave the other cores idle); results do not
+    depend on it.
+    """
     import warnings
 
     spec = StudySpec.from_json(spec_json)
@@ -428,7 +434,7 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]]) -> li
     for idx in indices:
         t0 = time.perf_counter()
         _inject_fault(tuple(idx))
-        res = run_system(spec, table[tuple(idx)])
+        res = run_system(spec, table[tuple(idx)], workers=threads)
         region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
@@ -551,8 +557,11 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
         stats["cluster_seconds"] = time.perf_counter() - t0
         try:
             spec_json = spec.to_json()
+            n_run = len(client.scheduler_info().get("workers", {})) or 1
+            # The last n_run tasks run last and alone at the end: let each use n_run threads.
             futures = {client.submit(_write_task, str(path), spec_json, [list(i) for i in g],
-                                     pure=False, retries=2): g for g in groups}
+                                     n_run if k >= len(groups) - n_run else 1,
+                                     pure=False, retries=2): g for k, g in enumerate(groups)}
             done = total - len(todo)
             failed: list[tuple[int, ...]] = []
             for fut in as_completed(list(futures)):
@@ -663,10 +672,15 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
          workers: int | None = None) -> dict:
     """Number of analyses and projected wall time from a short measured calibration.
 
-    The calibration runs the first system of the largest and the smallest span at
-    two speeds with the study's profile count and measures the profile-steps per
-    second; every system's step count follows from the time-step rule.
+    Every system's step count follows from the time-step rule (the nominal count: the
+    early end of the free vibration only makes runs shorter). The rate in steps per second
+    is measured on the costliest system (shortest span, highest frequency) and the
+    cheapest (longest span, lowest frequency) at two speeds with the study's profile
+    count, with every worker busy at once as in the study: on a machine whose cores share
+    memory bandwidth a kernel runs slower when its neighbours run too.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     sy = systems(spec)
     by_span: dict[float, int] = {}
     step_cache: dict[tuple, int] = {}
@@ -680,35 +694,39 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
     from .system import initial_state, wheel_input
 
     train = get_train(spec.train)
+    n_workers = workers or os.cpu_count() or 1
+    costliest = max(sy, key=lambda x: (-x.span, x.frequency))
+    cheapest = min(sy, key=lambda x: (-x.span, x.frequency))
     rates, setups, inits = [], [], []
-    for span in sorted({min(spec.spans), max(spec.spans)}):
-        s = next(x for x in sy if x.span == span)
+    for s in dict.fromkeys([costliest, cheapest]):
         bridge = s.bridge(spec.modes)
         prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
                                  spec.harmonics, spec.seed)
         t0 = time.perf_counter()
         ex = wheel_input(prof, *track_range(bridge, train, spec.approach, 1.0), _grid_step(prof))
         setups.append(time.perf_counter() - t0)
-        pts = np.linspace(0.0, span, spec.points)
-        steps = seconds = 0.0
-        for k, v in enumerate(calibration_speeds):
+        pts = np.linspace(0.0, s.span, spec.points)
+        cases = []
+        for v in calibration_speeds:
             dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period,
                                 spec.integrator)
             sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration,
                                 spec.integrator)
             t0 = time.perf_counter()
-            state = initial_state(sys_, prof, ex)
+            cases.append((sys_, initial_state(sys_, prof, ex)))
             inits.append(time.perf_counter() - t0)
-            if k == 0:  # compile / warm up
-                kernel.integrate(sys_, ex, state, pts)
+        kernel.integrate(cases[0][0], ex, cases[0][1], pts)  # compile / load the cache
+
+        def calibrate(_: int, cases=cases, ex=ex, pts=pts) -> float:
             t0 = time.perf_counter()
-            kernel.integrate(sys_, ex, state, pts)
-            seconds += time.perf_counter() - t0
-            steps += sys_.n_steps
-        rates.append(steps / seconds)
-    rate = float(np.mean(rates))  # steps per second for all profiles of one system, one core
+            for sys_, state in cases:
+                kernel.integrate(sys_, ex, state, pts)
+            return sum(c[0].n_steps for c in cases) / (time.perf_counter() - t0)
+
+        with ThreadPoolExecutor(n_workers) as pool:
+            rates.append(float(np.mean(list(pool.map(calibrate, range(n_workers))))))
+    rate = float(np.mean(rates))  # steps per second for all profiles of one system, per core
     setup = float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits))
-    n_workers = workers or os.cpu_count() or 1
     total_steps = sum(by_span.values())
     core_seconds = total_steps / rate + setup * spec.n_systems
     # A small allowance for statistics, store writes and scheduling per system.
@@ -718,10 +736,14 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
         "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
         "speeds": len(spec.speeds), "analyses": spec.n_analyses,
         "time_steps": total_steps, "steps_per_second_one_core": rate,
+        "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in
+                        dict.fromkeys([costliest, cheapest])],
         "workers": n_workers,
         "projected_seconds": core_seconds * (1 + overhead) / n_workers,
         "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers
                             for k, v in sorted(per_span.items())},
+        "seconds_per_system": {f"{k:g}": v * (1 + overhead) / sum(1 for x in sy if x.span == k)
+                               for k, v in sorted(per_span.items())},
         "setup_seconds_per_system": setup,
     }
 

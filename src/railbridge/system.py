@@ -49,6 +49,8 @@ __all__ = [
     "activation_steps",
     "assemble",
     "integrate_numpy",
+    "support_crossings",
+    "axles_on",
     "STEPS_PER_PERIOD",
 ]
 
@@ -167,7 +169,8 @@ def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_waveleng
                   * resolved_frequency(bridge, train, speed, shortest_wavelength, integrator))
 
 
-def bridge_coefficients(sys: CoupledSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bridge_coefficients(sys: CoupledSystem, dt: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-mode update ``q = P @ (q, q', q'')_n + beta q''_{n+1}``, ``q' = ... + gamma q''``.
 
     Returns ``(P, beta, gamma)`` with P of shape (N, 2, 3): row 0 is the
@@ -182,8 +185,12 @@ def bridge_coefficients(sys: CoupledSystem) -> tuple[np.ndarray, np.ndarray, np.
     system). Writing ``F = m q'' + c q' + k q`` at both ends of the step turns
     that into the same predictor-corrector form, so the coupled solve is
     unchanged. Uncoupled modes then carry no period error at any step size.
+
+    ``dt`` [s] defaults to the system's step (a shorter one serves the sub-steps at
+    the support crossings, :func:`support_crossings`).
     """
-    N, dt = sys.n_modes, sys.dt
+    N = sys.n_modes
+    dt = sys.dt if dt is None else float(dt)
     pm = np.zeros((N, 2, 3))
     if sys.integrator == "newmark":
         pm[:, 0] = (1.0, dt, dt * dt / 4)
@@ -210,6 +217,37 @@ def bridge_coefficients(sys: CoupledSystem) -> tuple[np.ndarray, np.ndarray, np.
         pm[n, :, 2] = h @ (g0 * m)
         beta[n], gamma[n] = h @ (g1 * m)
     return pm, beta, gamma
+
+
+def support_crossings(sys: CoupledSystem) -> np.ndarray:
+    """Times [s] at which an axle enters or leaves the bridge, sorted, within the run.
+
+    A mode's force has a kink there (``phi_n`` starts from zero with slope ``kappa_n``);
+    both integrators end a sub-step at every crossing, so that the force, linear over
+    each (sub-)step, follows the kink instead of cutting it (docs/model.md, eq. M19).
+    """
+    t = np.concatenate([-sys.x0, sys.span - sys.x0]) / sys.speed
+    t_end = sys.n_steps * sys.dt
+    return np.unique(t[(t > 0.0) & (t < t_end)])
+
+
+def axles_on(sys: CoupledSystem, t_end: float, h: float) -> np.ndarray:
+    """Which axles act on the bridge during the (sub-)step ``(t_end - h, t_end]``.
+
+    Decided at the step's midpoint, so that an axle crossing a support exactly at a
+    step boundary (the sub-steps end there) is off on one side and on on the other.
+    """
+    x_mid = sys.x0 + sys.speed * (t_end - 0.5 * h)
+    return (x_mid >= 0.0) & (x_mid <= sys.span)
+
+
+def _shapes_on(sys: CoupledSystem, t: float, on: np.ndarray) -> tuple[np.ndarray, ...]:
+    """phi, phi', phi'' of every axle at time t (A, N), zero for axles not on the bridge."""
+    xi = sys.x0 + sys.speed * t
+    k = np.arange(1, sys.n_modes + 1) * math.pi / sys.span
+    arg = xi[:, None] * k
+    m = on[:, None].astype(float)
+    return np.sin(arg) * m, k * np.cos(arg) * m, -(k**2) * np.sin(arg) * m
 
 
 def divergence_limit(sys: CoupledSystem) -> float:
@@ -353,6 +391,8 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
     harmonic = isinstance(profiles, HarmonicProfiles) and profiles.n_profiles > 0
     start = (activation_steps(sys) if harmonic and skip_approach
              else np.zeros(sys.n_int.size, np.int64))
+    if harmonic:
+        ph = np.exp(1j * profiles.phase)  # (P, J), shared by every vehicle
     for j in range(sys.n_int.size):
         rows, axr, n = _vehicle_blocks(sys, j)
         if n == 0 or profiles is None or profiles.n_profiles == 0:
@@ -367,10 +407,8 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
             lag = np.exp(1j * np.outer(profiles.omega, x_ax))  # (J, a)
             rhs = np.einsum("jna,ja->jn", rhs, lag) * profiles.amplitude[:, None]
             e = np.linalg.solve(dyn, rhs[..., None])[..., 0]  # (J, n)
-            ph = np.exp(1j * profiles.phase)  # (P, J)
-            u[rows, col] = (ph @ e).real.T
-            vel[rows, col] = (ph @ (1j * w[:, None] * e)).real.T
-            acc[rows, col] = (ph @ (-(w**2)[:, None] * e)).real.T
+            uva = (ph @ np.hstack([e, 1j * w[:, None] * e, -(w**2)[:, None] * e])).real.T
+            u[rows, col], vel[rows, col], acc[rows, col] = uva[:n], uva[n:2 * n], uva[2 * n:]
         else:
             r = excitation.at(x_ax)[0]  # (a, P)
             u[rows, :] = -np.linalg.solve(k, k0w @ r)
@@ -381,8 +419,12 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
     return u, vel, acc, start
 
 
-def assemble(sys: CoupledSystem, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Dense ``M(t), C(t), K(t)`` of the coupled system (bridge modes first)."""
+def assemble(sys: CoupledSystem, t: float, on: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense ``M(t), C(t), K(t)`` of the coupled system (bridge modes first).
+
+    ``on`` says which axles act on the bridge (default: those within ``[0, L]`` at t).
+    """
     N, nd, v = sys.n_modes, sys.n_dof, sys.speed
     mm, cc, kk = np.zeros((nd, nd)), np.zeros((nd, nd)), np.zeros((nd, nd))
     b = slice(0, N)
@@ -390,8 +432,10 @@ def assemble(sys: CoupledSystem, t: float) -> tuple[np.ndarray, np.ndarray, np.n
     mm[b, b] = np.diag(np.full(N, mb))
     cc[b, b] = np.diag(2 * sys.zeta * mb * sys.omega)
     kk[b, b] = np.diag(mb * sys.omega**2)
-    xi = sys.x0 + v * t
-    phi, dphi, ddphi = (sys.mode_shapes(xi, d) for d in range(3))
+    if on is None:
+        xi = sys.x0 + v * t
+        on = (xi >= 0.0) & (xi <= sys.span)
+    phi, dphi, ddphi = _shapes_on(sys, t, on)
     for j in range(sys.n_int.size):
         rows, axr, n = _vehicle_blocks(sys, j)
         mm[rows, rows] = sys.m00[j, :n, :n]
@@ -412,11 +456,15 @@ def assemble(sys: CoupledSystem, t: float) -> tuple[np.ndarray, np.ndarray, np.n
     return mm, cc, kk
 
 
-def force(sys: CoupledSystem, t: float, excitation: WheelInput) -> np.ndarray:
-    """Right-hand side ``f(t)`` for every profile, shape (n_dof, P)."""
+def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray | None = None
+          ) -> np.ndarray:
+    """Right-hand side ``f(t)`` for every profile, shape (n_dof, P) (``on`` as in
+    :func:`assemble`)."""
     N, v = sys.n_modes, sys.speed
     xi = sys.x0 + v * t
-    phi = sys.mode_shapes(xi)
+    if on is None:
+        on = (xi >= 0.0) & (xi <= sys.span)
+    phi = _shapes_on(sys, t, on)[0]
     r, rp, rpp = excitation.at(xi)  # (A, P) each
     f = np.zeros((sys.n_dof, excitation.n_profiles))
     g = (sys.static_loads[:, None] - sys.mw[:, None] * v**2 * rpp - sys.kww[:, None] * r
@@ -431,9 +479,11 @@ def force(sys: CoupledSystem, t: float, excitation: WheelInput) -> np.ndarray:
 
 def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
                     points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
-    """Plain dense Newmark integration (the reference path for the kernel).
+    """Plain dense integration (the reference path for the kernel).
 
-    Returns the same dictionary as :func:`railbridge.kernel.integrate`.
+    Every step is one dense solve of (M10); a step that contains support crossings
+    (:func:`support_crossings`) is split into sub-steps ending at them. Returns the same
+    dictionary as :func:`railbridge.kernel.integrate`.
     """
     u, vel, acc = (a.copy() for a in state0[:3])
     start = state0[3]
@@ -442,38 +492,62 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
     dt = sys.dt
     N, P = sys.n_modes, excitation.n_profiles
     shapes = sys.mode_shapes(points)  # (n_pts, N)
-    pm, bet, gam = bridge_coefficients(sys)
-    bet_all = np.concatenate([bet, np.full(sys.n_internal, dt * dt / 4)])
-    gam_all = np.concatenate([gam, np.full(sys.n_internal, dt / 2)])
+    events = support_crossings(sys)
+    tol = 1e-9 * dt
+    coefficients: dict[float, tuple] = {}
+
+    def coeffs(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if h not in coefficients:
+            pm, bet, gam = bridge_coefficients(sys, h)
+            coefficients[h] = (pm, np.concatenate([bet, np.full(sys.n_internal, h * h / 4)]),
+                               np.concatenate([gam, np.full(sys.n_internal, h / 2)]))
+        return coefficients[h]
+
     out = empty_peaks(P)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else None
     if record:
         hist[0] = u[:N], vel[:N], acc[:N]
+    ev = 0
     for step in range(1, sys.n_steps + 1):
-        t = step * dt
-        ut = u + dt * vel + dt * dt / 4 * acc
-        vt = vel + dt / 2 * acc
-        ut[:N] = pm[:, 0, 0, None] * u[:N] + pm[:, 0, 1, None] * vel[:N] + pm[:, 0, 2, None] * acc[:N]
-        vt[:N] = pm[:, 1, 0, None] * u[:N] + pm[:, 1, 1, None] * vel[:N] + pm[:, 1, 2, None] * acc[:N]
-        mm, cc, kk = assemble(sys, t)
-        rhs = force(sys, t, excitation) - cc @ vt - kk @ ut
-        acc = np.linalg.solve(mm + cc * gam_all[None, :] + kk * bet_all[None, :], rhs)
-        u = ut + bet_all[:, None] * acc
-        vel = vt + gam_all[:, None] * acc
-        # A vehicle still on the approach keeps its closed-form start state
-        # (it cannot act on the bridge before then).
-        for (rows, s0), (_, u0, v0, a0) in zip(frozen, held, strict=True):
-            if step <= s0:
-                u[rows], vel[rows], acc[rows] = u0, v0, a0
-        _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], step)
+        t0, t1 = (step - 1) * dt, step * dt
+        while ev < events.size and events[ev] <= t0 + tol:
+            ev += 1
+        ends = []
+        while ev < events.size and events[ev] < t1 - tol:
+            ends.append(float(events[ev]))
+            ev += 1
+        ta = t0
+        for tb in [*ends, t1]:
+            h = dt if not ends else tb - ta
+            pm, bet_all, gam_all = coeffs(h)
+            ut = u + h * vel + h * h / 4 * acc
+            vt = vel + h / 2 * acc
+            ut[:N] = (pm[:, 0, 0, None] * u[:N] + pm[:, 0, 1, None] * vel[:N]
+                      + pm[:, 0, 2, None] * acc[:N])
+            vt[:N] = (pm[:, 1, 0, None] * u[:N] + pm[:, 1, 1, None] * vel[:N]
+                      + pm[:, 1, 2, None] * acc[:N])
+            on = axles_on(sys, tb, h)
+            mm, cc, kk = assemble(sys, tb, on)
+            rhs = force(sys, tb, excitation, on) - cc @ vt - kk @ ut
+            acc = np.linalg.solve(mm + cc * gam_all[None, :] + kk * bet_all[None, :], rhs)
+            u = ut + bet_all[:, None] * acc
+            vel = vt + gam_all[:, None] * acc
+            # A vehicle still on the approach keeps its closed-form start state
+            # (it cannot act on the bridge before then).
+            for (rows, s0), (_, u0, v0, a0) in zip(frozen, held, strict=True):
+                if step <= s0:
+                    u[rows], vel[rows], acc[rows] = u0, v0, a0
+            _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], tb)
+            ta = tb
         if not np.all(np.abs(u[:N]) <= divergence_limit(sys)):
             from .errors import NumericalError
 
             raise NumericalError(
-                f"integration diverged or became non-finite at t = {t:.4g} s "
+                f"integration diverged or became non-finite at t = {t1:.4g} s "
                 f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)")
         if record:
             hist[step] = u[:N], vel[:N], acc[:N]
+    out["steps"] = sys.n_steps
     if record:
         out["history"] = hist
     return out
@@ -483,16 +557,16 @@ def empty_peaks(P: int) -> dict[str, np.ndarray]:
     """Zeroed peak arrays for P profiles (the integrators' result dictionary)."""
     return {
         "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
-        "deflection_point": np.zeros(P, np.int64), "deflection_step": np.zeros(P, np.int64),
-        "acceleration_point": np.zeros(P, np.int64), "acceleration_step": np.zeros(P, np.int64),
+        "deflection_point": np.zeros(P, np.int64), "deflection_time": np.zeros(P),
+        "acceleration_point": np.zeros(P, np.int64), "acceleration_time": np.zeros(P),
     }
 
 
-def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, step: int) -> None:
+def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float) -> None:
     for name, val in (("deflection", np.abs(w)), ("acceleration", np.abs(a))):
         idx = np.argmax(val, axis=0)
         best = val[idx, np.arange(val.shape[1])]
         better = best > out[f"peak_{name}"]
         out[f"peak_{name}"][better] = best[better]
         out[f"{name}_point"][better] = idx[better]
-        out[f"{name}_step"][better] = step
+        out[f"{name}_time"][better] = t

@@ -7,7 +7,7 @@ vehicle's own axle positions are measured from that vehicle's front.
 Built-in trains
 ---------------
 ``railjet``
-    A *Railjet-like* train of eight 10-DOF vehicles (FACTS.md §6): the paper's
+    A *Railjet-like* train of eight 10-DOF vehicles: the paper's
     Railjet parameters are not public, so geometry and masses are public Railjet
     data and the suspension is taken from published 2-D models (Iwnicki 1998;
     Zhai et al. 2009).
@@ -211,7 +211,7 @@ def hslm_a(number: int) -> Train:
     0, 3, 14 and 17 m; the end coach's conventional bogie (axle spacing 3 m)
     starts 3.525 m behind the last power-car axle; the N + 1 articulated bogies
     (axle spacing d) are centred at ``18.7625 + D (k + 1)`` m, k = 0..N. This
-    reproduces FACTS.md §2: HSLM-A1 has 50 axles, the last 397.525 m behind
+    reproduces EN 1991-2 Annex E (Figure E.2): HSLM-A1 has 50 axles, the last 397.525 m behind
     the first.
     """
     table = tomllib.loads(resources.files("railbridge.data").joinpath("hslm.toml").read_text())

@@ -20,7 +20,8 @@ References
 ----------
 .. [1] Salcher, P., Adam, C. (2015). Modeling of dynamic train-bridge
    interaction in high-speed railways. Acta Mechanica 226, 2473-2495.
-.. [2] Paper text, §2.3 (vehicle model) and FACTS.md §6 (vehicle data).
+.. [2] Paper text, §2.3 (vehicle model); vehicle data and their sources in
+   ``data/trains/railjet.toml``.
 """
 
 from __future__ import annotations
