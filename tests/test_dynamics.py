@@ -25,13 +25,13 @@ def test_halving_auto_time_step_changes_peaks_below_half_percent(case_bridge, ra
 
 
 def test_auto_time_step_rule(case_bridge, railjet):
-    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (n * 78.75 Hz), n = 20 (exact-modal,
+    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (n * 78.75 Hz), n = 16 (exact-modal,
     # the default) or 50 (Newmark).
-    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (20 * 78.75))
+    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (16 * 78.75))
     assert auto_time_step(case_bridge, railjet, 50.0, 2.0, integrator="newmark") == pytest.approx(
         1 / (50 * 78.75))
     # At very high speed over short wavelengths the rail excitation takes over.
-    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (20 * 200.0))
+    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (16 * 200.0))
 
 
 def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):

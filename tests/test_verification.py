@@ -150,7 +150,7 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
     fine = simulate(case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75),
                     integrator="newmark")
     em = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal")
-    assert float(em.time_step[0]) == pytest.approx(1 / (20 * 78.75))
+    assert float(em.time_step[0]) == pytest.approx(1 / (16 * 78.75))
     for k in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(em[k].values, fine[k].values, rtol=5e-3)
     half = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal",
@@ -160,9 +160,9 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
 
 @pytest.mark.parametrize(("span", "frequency"), [(10.0, 16.93), (30.0, 3.15)])
 def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency):
-    """The default rule (exact-modal, 20 steps per period, eq. M18) against Newmark at a quarter
+    """The default rule (exact-modal, 16 steps per period, eq. M18) against Newmark at a quarter
     of the former automatic step: every single peak within 0.5 % (a subset of
-    benchmarks/bench_accuracy.py, whose whole grid gives at most 0.45 %)."""
+    benchmarks/bench_accuracy.py, whose whole grid gives at most 0.25 %)."""
     from railbridge.bridge import Bridge
     from railbridge.irregularity import german_spectrum, harmonic_profiles
     from railbridge.system import resolved_frequency
@@ -199,3 +199,21 @@ def test_sub_steps_at_support_crossings_follow_the_force_kink():
                     free_vibration=0.5, integrator="newmark")
     np.testing.assert_allclose(coarse.reference_peak_acceleration, fine.reference_peak_acceleration,
                                rtol=2e-3)
+
+
+def test_parabola_refinement_of_a_sampled_sine():
+    """Samples of |sin| at 10 per period miss its peak by up to 1 - cos(pi/10) = 4.9 %; the
+    parabola through the largest sample and its neighbours (eq. M20) is within 0.4 %, and
+    exact for a parabola."""
+    from railbridge.kernel import parabola_peak
+
+    assert parabola_peak(0.0, 3.0, 1.0, 4.0, 3.0, 0.0) == pytest.approx(
+        max(-(t**2) + 2 * t + 3 for t in np.linspace(0, 3, 30001)), rel=1e-6)
+    worst = 0.0
+    for shift in np.linspace(0.0, 1.0, 11):
+        t = (np.arange(30) + shift) * 0.1
+        y = np.abs(np.sin(2 * np.pi * t + 0.3))
+        k = int(np.argmax(y[1:-1])) + 1
+        worst = max(worst, abs(parabola_peak(t[k - 1], y[k - 1], t[k], y[k], t[k + 1], y[k + 1]) - 1))
+    assert worst < 4e-3
+    assert parabola_peak(0.0, 1.0, 1.0, 0.5, 2.0, 2.0) == 0.5  # not a local maximum: unchanged

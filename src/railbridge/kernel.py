@@ -25,8 +25,9 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``solve_modes``        (M13)      S^ q'' = b^ (LU with partial pivoting, once for all profiles)
 ``correct_vehicle``    (M13, M11) y0'' = g - X q''; y0 = y0~ + dt^2/4 y0'', y0' = y0'~ + dt/2 y0''
 ``correct_modes``      (M11)      q = q~ + beta q'', q' = q'~ + gamma q''
-``update_peaks``       (M15-M16)  running max |w| and |w''| over the points, searched only for
-                                  profiles whose bound B exceeds their running peak
+``update_peaks``       (M15-M16,  running max |w| and |w''| over the points, searched only for
+                       M20)       profiles whose bound B exceeds their running peak, refined
+                                  between samples by a parabola (``parabola_peak``)
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
 ``substep``            (M19)      all the stages above for one (sub-)step; a step containing
                                   support crossings is split there (``modes_for_step``,
@@ -124,16 +125,28 @@ class State(NamedTuple):
 
 
 class Peaks(NamedTuple):
-    """Running peaks per profile and the evaluation points (eqs. M15-M16)."""
+    """Running peaks per profile and the evaluation points (eqs. M15-M16, M20)."""
 
     shapes: np.ndarray  # (K, N) phi_n(x_k), points symmetric about midspan
     phi_max: np.ndarray  # (N,) max_k |phi_n(x_k)| (the bound's coefficients)
-    w: np.ndarray  # (P,) peak |w| [m]
-    a: np.ndarray  # (P,) peak |w''| [m/s^2]
-    w_point: np.ndarray  # (P,) index of the point of the peak
+    w: np.ndarray  # (P,) largest sample of |w| [m]
+    a: np.ndarray  # (P,) largest sample of |w''| [m/s^2]
+    w_point: np.ndarray  # (P,) index of the point of that sample
     a_point: np.ndarray
-    w_time: np.ndarray  # (P,) time of the peak [s]
+    w_time: np.ndarray  # (P,) time of that sample [s]
     a_time: np.ndarray
+    w_peak: np.ndarray  # (P,) the peak refined between the samples (M20) [m]
+    a_peak: np.ndarray  # [m/s^2]
+    w_before: np.ndarray  # (P,) |w| at the peak's point one sample earlier, and its time
+    a_before: np.ndarray
+    w_t_before: np.ndarray
+    a_t_before: np.ndarray
+    w_pending: np.ndarray  # (P,) the sample after the peak is still to come
+    a_pending: np.ndarray
+    q_last: np.ndarray  # (N, P) modal state of the previous sample
+    ddq_last: np.ndarray
+    t_last: np.ndarray  # (1,) its time [s]
+    last_crossing: np.ndarray  # (1,) the previous sample was at a support crossing
 
 
 class Work(NamedTuple):
@@ -417,14 +430,49 @@ def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, 
 
 
 @_jit
-def update_peaks(t: float, pk: Peaks, st: State, wk: Work) -> None:
-    """Running peaks of |w| and |w''| over the points (eqs. M15-M16).
+def parabola_peak(t0: float, y0: float, t1: float, y1: float, t2: float, y2: float) -> float:
+    """Vertex of the parabola through three samples whose middle one is the largest (M20);
+    ``y1`` when it is not a local maximum."""
+    if not (y0 <= y1 and y2 <= y1 and t1 > t0 and t2 > t1):
+        return y1
+    h0, h1 = t1 - t0, t2 - t1
+    c = ((y2 - y1) / h1 + (y0 - y1) / h0) / (h0 + h1)
+    if not c < 0.0:
+        return y1
+    b = (y2 - y1) / h1 - c * h1
+    return y1 - b * b / (4.0 * c)
+
+
+@_jit
+def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
+    acc = 0.0
+    for n in range(shapes.shape[1]):
+        acc += shapes[k, n] * q[n, p]
+    return abs(acc)
+
+
+@_jit
+def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> None:
+    """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20).
 
     The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
     the true maximum over the points, so the points are only searched for the
-    profiles whose bound exceeds their running peak.
+    profiles whose bound exceeds their largest sample. The peak is then refined between
+    the samples by the parabola through the largest sample and its two neighbours in time
+    at the same point (M20), unless one of the three is at a support crossing
+    (``crossing``), where the acceleration jumps.
     """
     N, P = st.q.shape
+    for p in range(P):  # the sample after the largest one has come: refine
+        if pk.w_pending[p] and not crossing:
+            pk.w_peak[p] = parabola_peak(pk.w_t_before[p], pk.w_before[p], pk.w_time[p], pk.w[p],
+                                         t, value_at(pk.shapes, st.q, pk.w_point[p], p))
+        pk.w_pending[p] = False
+        if pk.a_pending[p] and not crossing:
+            pk.a_peak[p] = parabola_peak(pk.a_t_before[p], pk.a_before[p], pk.a_time[p], pk.a[p],
+                                         t, value_at(pk.shapes, st.ddq, pk.a_point[p], p))
+        pk.a_pending[p] = False
+    refine = not (crossing or pk.last_crossing[0])
     bw, ba = wk.bound[0], wk.bound[1]
     for p in range(P):
         bw[p] = 0.0
@@ -439,15 +487,27 @@ def update_peaks(t: float, pk: Peaks, st: State, wk: Work) -> None:
         if bw[p] > pk.w[p]:
             val, at = peak_over_points(pk.shapes, st.q, p)
             if val > pk.w[p]:
-                pk.w[p] = val
+                pk.w[p] = pk.w_peak[p] = val
                 pk.w_point[p] = at
                 pk.w_time[p] = t
+                pk.w_before[p] = value_at(pk.shapes, pk.q_last, at, p)
+                pk.w_t_before[p] = pk.t_last[0]
+                pk.w_pending[p] = refine
         if ba[p] > pk.a[p]:
             val, at = peak_over_points(pk.shapes, st.ddq, p)
             if val > pk.a[p]:
-                pk.a[p] = val
+                pk.a[p] = pk.a_peak[p] = val
                 pk.a_point[p] = at
                 pk.a_time[p] = t
+                pk.a_before[p] = value_at(pk.shapes, pk.ddq_last, at, p)
+                pk.a_t_before[p] = pk.t_last[0]
+                pk.a_pending[p] = refine
+    for n in range(N):
+        for p in range(P):
+            pk.q_last[n, p] = st.q[n, p]
+            pk.ddq_last[n, p] = st.ddq[n, p]
+    pk.t_last[0] = t
+    pk.last_crossing[0] = crossing
 
 
 @_jit
@@ -460,6 +520,8 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
     """
     N, P = st.q.shape
     for p in range(P):
+        if pk.w_pending[p] or pk.a_pending[p]:
+            return False
         bw = 0.0
         ba = 0.0
         for n in range(N):
@@ -539,8 +601,8 @@ def vehicles_for_step(vh: Vehicles, h: float) -> Vehicles:
 
 
 @_jit
-def substep(t: float, h: float, v: float, first: int, last: int, md: Modes, vh: Vehicles,
-            ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work) -> None:
+def substep(t: float, h: float, crossing: bool, v: float, first: int, last: int, md: Modes,
+            vh: Vehicles, ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work) -> None:
     """One (sub-)step ``t - h -> t`` of all stages (M9-M16); an axle acts on the bridge
     when it is on it at the step's midpoint."""
     predict_modes(md, st, wk)
@@ -559,7 +621,7 @@ def substep(t: float, h: float, v: float, first: int, last: int, md: Modes, vh: 
     for j in range(first, last):
         correct_vehicle(j, vh, st, wk, h)
     correct_modes(md, st, wk)
-    update_peaks(t, pk, st, wk)
+    update_peaks(t, crossing, pk, st, wk)
 
 
 @_jit
@@ -615,17 +677,18 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
             h = tb - ta
             while first < V and ax.x0[vh.axle_hi[first] - 1] + v * (tb - h) > md.span:
                 first += 1
-            substep(tb, h, v, first, last, modes_for_step(md, h, exact), vehicles_for_step(vh, h),
-                    ax, rl, st, pk, wk)
+            substep(tb, h, True, v, first, last, modes_for_step(md, h, exact),
+                    vehicles_for_step(vh, h), ax, rl, st, pk, wk)
             ta = tb
         h = t1 - ta
         while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
             first += 1
+        on_grid = ev < events.shape[0] and abs(events[ev] - t1) <= tol
         if ta == t0:
-            substep(t1, dt, v, first, last, md, vh, ax, rl, st, pk, wk)
+            substep(t1, dt, on_grid, v, first, last, md, vh, ax, rl, st, pk, wk)
         else:
-            substep(t1, h, v, first, last, modes_for_step(md, h, exact), vehicles_for_step(vh, h),
-                    ax, rl, st, pk, wk)
+            substep(t1, h, on_grid, v, first, last, modes_for_step(md, h, exact),
+                    vehicles_for_step(vh, h), ax, rl, st, pk, wk)
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
         if rec_every > 0 and step % rec_every == 0:
@@ -688,9 +751,12 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
     ax = Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w)
     rl = Rail(float(excitation.x_start), float(excitation.h), excitation.data)
     out = empty_peaks(P)
-    pk = Peaks(shapes, np.abs(shapes).max(axis=0), out["peak_deflection"], out["peak_acceleration"],
+    pk = Peaks(shapes, np.abs(shapes).max(axis=0), np.zeros(P), np.zeros(P),
                out["deflection_point"], out["acceleration_point"], out["deflection_time"],
-               out["acceleration_time"])
+               out["acceleration_time"], out["peak_deflection"], out["peak_acceleration"],
+               np.zeros(P), np.zeros(P), np.zeros(P), np.zeros(P), np.zeros(P, np.bool_),
+               np.zeros(P, np.bool_), st.q.copy(), st.ddq.copy(), np.zeros(1),
+               np.zeros(1, np.bool_))
     V, nmax = sys.m00.shape[0], sys.m00.shape[1]
     wk = Work(np.empty((N, P)), np.empty((N, P)), np.empty((N, P)), np.empty((N, N)),
               np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)),

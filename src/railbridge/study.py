@@ -122,7 +122,8 @@ def _heartbeat(lock: Path, stop) -> None:
 
 
 #: Version of the store layout and of the numerical defaults behind it; a store of another
-#: format is refused. 2: exact-modal step rule of 20 steps per period (was 25).
+#: format is refused. 2: exact-modal at 16 steps per period (was 25), sub-steps at the
+#: support crossings, peaks refined between samples.
 STORE_FORMAT = 2
 GRID_DIMS = ("span", "frequency", "mass", "damping", "quality")
 #: Room for a system's numerical warnings (JSON list) in the store.

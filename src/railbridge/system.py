@@ -58,7 +58,7 @@ __all__ = [
 INTEGRATORS = ("newmark", "exact-modal")
 
 #: Default number of time steps per period of the fastest relevant vibration, per integrator.
-STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 20}
+STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 16}
 #: The default integrator of a run and of a study (see docs/model.md, "Time step").
 DEFAULT_INTEGRATOR = "exact-modal"
 
@@ -504,6 +504,7 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
         return coefficients[h]
 
     out = empty_peaks(P)
+    track = _peak_track(shapes @ u[:N], shapes @ acc[:N])
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else None
     if record:
         hist[0] = u[:N], vel[:N], acc[:N]
@@ -537,7 +538,9 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
             for (rows, s0), (_, u0, v0, a0) in zip(frozen, held, strict=True):
                 if step <= s0:
                     u[rows], vel[rows], acc[rows] = u0, v0, a0
-            _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], tb)
+            crossing = bool(ends) and tb != t1 or bool(
+                ev < events.size and abs(events[ev] - t1) <= tol and tb == t1)
+            _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], tb, track, crossing)
             ta = tb
         if not np.all(np.abs(u[:N]) <= divergence_limit(sys)):
             from .errors import NumericalError
@@ -562,11 +565,54 @@ def empty_peaks(P: int) -> dict[str, np.ndarray]:
     }
 
 
-def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float) -> None:
+def _parabola_peak(t0, y0, t1, y1, t2, y2):
+    """Vertex of the parabola through three samples whose middle one is the largest
+    (docs/model.md, eq. M20); ``y1`` when it is not a local maximum."""
+    if not (y0 <= y1 and y2 <= y1 and t1 > t0 and t2 > t1):
+        return y1
+    h0, h1 = t1 - t0, t2 - t1
+    c = ((y2 - y1) / h1 + (y0 - y1) / h0) / (h0 + h1)
+    if not c < 0.0:
+        return y1
+    b = (y2 - y1) / h1 - c * h1
+    return y1 - b * b / (4.0 * c)
+
+
+def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict,
+                  crossing: bool = False) -> None:
+    """Largest samples over points and time, refined between samples (M20) unless one of
+    the three samples is at a support crossing (``crossing``).
+
+    ``track`` holds, per quantity, the largest sample, the value one sample earlier at its
+    point and that time, whether the next sample is still to come, and the last sample.
+    """
     for name, val in (("deflection", np.abs(w)), ("acceleration", np.abs(a))):
+        tr = track[name]
+        for p in np.nonzero(tr["pending"])[0] if not crossing else []:
+            k = out[f"{name}_point"][p]
+            out[f"peak_{name}"][p] = _parabola_peak(tr["t_before"][p], tr["before"][p],
+                                                    out[f"{name}_time"][p], tr["raw"][p], t, val[k, p])
+        tr["pending"][:] = False
         idx = np.argmax(val, axis=0)
-        best = val[idx, np.arange(val.shape[1])]
-        better = best > out[f"peak_{name}"]
+        cols = np.arange(val.shape[1])
+        best = val[idx, cols]
+        better = best > tr["raw"]
+        tr["raw"][better] = best[better]
         out[f"peak_{name}"][better] = best[better]
         out[f"{name}_point"][better] = idx[better]
         out[f"{name}_time"][better] = t
+        tr["before"][better] = tr["last"][idx, cols][better]
+        tr["t_before"][better] = tr["t_last"]
+        tr["pending"][better] = not (crossing or tr["last_crossing"])
+        tr["last"] = val
+        tr["t_last"] = t
+        tr["last_crossing"] = crossing
+
+
+def _peak_track(w0: np.ndarray, a0: np.ndarray) -> dict:
+    """Empty peak tracking state for :func:`_update_peaks`, from the values at t = 0."""
+    P = w0.shape[1]
+    return {name: {"raw": np.zeros(P), "before": np.zeros(P), "t_before": np.zeros(P),
+                   "pending": np.zeros(P, bool), "last": np.abs(v), "t_last": 0.0,
+                   "last_crossing": False}
+            for name, v in (("deflection", w0), ("acceleration", a0))}
