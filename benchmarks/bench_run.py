@@ -67,8 +67,8 @@ def main() -> None:
         runs = [timed([exe, "run", "-o", str(work / f"r{k}")]) for k in range(args.repeats)]
         print(f"railbridge run (case study, 150 profiles x 81 speeds), end to end: "
               f"{', '.join(f'{r:.1f}' for r in runs)} s; median {statistics.median(runs):.1f} s")
-        cold = [timed([exe, "--version"]) for _ in range(3)]
-        print(f"cold start (railbridge --version): median {statistics.median(cold):.2f} s")
+        cold = [timed([exe, "version"]) for _ in range(3)]
+        print(f"cold start (railbridge version): median {statistics.median(cold):.2f} s")
         parts = breakdown(work / "inproc")
         print("in-process breakdown: " + "; ".join(f"{k} {v:.1f} s" for k, v in parts.items()))
     finally:

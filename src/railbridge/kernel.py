@@ -31,7 +31,7 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
 ``substep``            (M19)      all the stages above for one (sub-)step; a step containing
                                   support crossings is split there (``modes_for_step``,
-                                  ``vehicles_for_step`` give that sub-step's coefficients)
+                                  ``vehicles_for_step`` set that sub-step's coefficients)
 ``record``             --         modal history (optional)
 =====================  =========  ==========================================================
 
@@ -173,7 +173,7 @@ class Work(NamedTuple):
     bound: np.ndarray  # (2, P) peak bounds (deflection, acceleration)
 
 
-_jit = numba.njit(cache=True, nogil=True, inline="always")
+_jit = numba.njit(cache=True, nogil=True)
 
 
 @_jit
@@ -535,6 +535,51 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
 
 
 @_jit
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Product of two small square matrices (plain loops: nothing for numba to bind)."""
+    n = a.shape[0]
+    out = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            aik = a[i, k]
+            if aik != 0.0:
+                for j in range(n):
+                    out[i, j] += aik * b[k, j]
+    return out
+
+
+@_jit
+def inverse(a: np.ndarray) -> np.ndarray:
+    """Inverse of a small matrix by Gauss-Jordan elimination with partial pivoting."""
+    n = a.shape[0]
+    m = a.copy()
+    inv = np.zeros((n, n))
+    for i in range(n):
+        inv[i, i] = 1.0
+    for c in range(n):
+        best = c
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > abs(m[best, c]):
+                best = r
+        if best != c:
+            for j in range(n):
+                m[c, j], m[best, j] = m[best, j], m[c, j]
+                inv[c, j], inv[best, j] = inv[best, j], inv[c, j]
+        d = 1.0 / m[c, c]
+        for j in range(n):
+            m[c, j] *= d
+            inv[c, j] *= d
+        for r in range(n):
+            if r != c:
+                f = m[r, c]
+                if f != 0.0:
+                    for j in range(n):
+                        m[r, j] -= f * m[c, j]
+                        inv[r, j] -= f * inv[c, j]
+    return inv
+
+
+@_jit
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential of a small matrix: scaling and squaring of an 18-term Taylor sum
     (truncation below 1e-20 once the scaled norm is at most 1/2)."""
@@ -547,23 +592,25 @@ def expm(a: np.ndarray) -> np.ndarray:
         norm = max(norm, row)
     squarings = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
     x = a / 2.0**squarings
-    result = np.eye(n)
-    term = np.eye(n)
+    result = np.zeros((n, n))
+    term = np.zeros((n, n))
+    for i in range(n):
+        result[i, i] = 1.0
+        term[i, i] = 1.0
     for k in range(1, 19):
-        term = term @ x / k
+        term = matmul(term, x) / k
         result += term
     for _ in range(squarings):
-        result = result @ result
+        result = matmul(result, result)
     return result
 
 
 @_jit
-def modes_for_step(md: Modes, h: float, exact: bool) -> Modes:
-    """The modal coefficients of (M9), (M11), (M14) for a step of h [s]."""
+def modes_for_step(md: Modes, h: float, exact: bool) -> None:
+    """Set the modal coefficients of (M9), (M11), (M14) of ``md`` for a step of h [s]."""
     N = md.kappa.shape[0]
-    pred = np.zeros((N, 2, 3))
-    beta = np.empty(N)
-    gamma = np.empty(N)
+    pred, beta, gamma = md.pred, md.beta, md.gamma
+    pred[:] = 0.0
     for n in range(N):
         if not exact:
             pred[n, 0, 0], pred[n, 0, 1], pred[n, 0, 2] = 1.0, h, 0.25 * h * h
@@ -571,33 +618,38 @@ def modes_for_step(md: Modes, h: float, exact: bool) -> Modes:
             beta[n], gamma[n] = 0.25 * h * h, 0.5 * h
             continue
         m, c, k = md.m, md.c[n], md.k[n]
-        aug = np.zeros((4, 4))
-        aug[0, 1] = 1.0
-        aug[1, 0], aug[1, 1], aug[1, 2] = -k / m, -c / m, 1.0 / m
-        aug[2, 3] = 1.0
-        ph = expm(aug * h)
+        aug = np.zeros((4, 4))  # the augmented system [q, q', F, F'] times h
+        aug[0, 1] = h
+        aug[1, 0], aug[1, 1], aug[1, 2] = -k / m * h, -c / m * h, h / m
+        aug[2, 3] = h
+        ph = expm(aug)
         g1 = ph[:2, 3] / h  # response to F_{n+1}
         g0 = ph[:2, 2] - g1  # response to F_n
-        hm = np.linalg.inv(np.eye(2) - np.outer(g1, np.array([k, c])))
-        pred[n, :, 0] = hm @ (ph[:2, 0] + g0 * k)
-        pred[n, :, 1] = hm @ (ph[:2, 1] + g0 * c)
-        pred[n, :, 2] = hm @ (g0 * m)
-        bg = hm @ (g1 * m)
-        beta[n], gamma[n] = bg[0], bg[1]
-    return Modes(md.span, md.m, md.c, md.k, md.kappa, pred, beta, gamma)
+        # H = (I - g1 [k, c])^-1, a 2 x 2 inverse
+        a11, a12 = 1.0 - g1[0] * k, -g1[0] * c
+        a21, a22 = -g1[1] * k, 1.0 - g1[1] * c
+        det = a11 * a22 - a12 * a21
+        hm = np.empty((2, 2))
+        hm[0, 0], hm[0, 1], hm[1, 0], hm[1, 1] = a22 / det, -a12 / det, -a21 / det, a11 / det
+        for r in range(2):
+            pred[n, r, 0] = hm[r, 0] * (ph[0, 0] + g0[0] * k) + hm[r, 1] * (ph[1, 0] + g0[1] * k)
+            pred[n, r, 1] = hm[r, 0] * (ph[0, 1] + g0[0] * c) + hm[r, 1] * (ph[1, 1] + g0[1] * c)
+            pred[n, r, 2] = (hm[r, 0] * g0[0] + hm[r, 1] * g0[1]) * m
+        beta[n] = (hm[0, 0] * g1[0] + hm[0, 1] * g1[1]) * m
+        gamma[n] = (hm[1, 0] * g1[0] + hm[1, 1] * g1[1]) * m
 
 
 @_jit
-def vehicles_for_step(vh: Vehicles, h: float) -> Vehicles:
-    """The vehicles with ``D^-1`` for a step of h [s] (M12)."""
-    d_inv = np.zeros_like(vh.d_inv)
-    for j in range(vh.n_int.shape[0]):
+def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
+    """Set ``D^-1`` of the integrated vehicles of ``vh`` for a step of h [s] (M12)."""
+    for j in range(first, last):
         n = vh.n_int[j]
         if n:
-            d = vh.m00[j, :n, :n] + 0.5 * h * vh.c00[j, :n, :n] + 0.25 * h * h * vh.k00[j, :n, :n]
-            d_inv[j, :n, :n] = np.linalg.inv(d)
-    return Vehicles(vh.n_int, vh.offset, vh.axle_lo, vh.axle_hi, vh.start, vh.m00, vh.c00,
-                    vh.k00, d_inv)
+            d = np.empty((n, n))
+            for a in range(n):
+                for c in range(n):
+                    d[a, c] = vh.m00[j, a, c] + 0.5 * h * vh.c00[j, a, c] + 0.25 * h * h * vh.k00[j, a, c]
+            vh.d_inv[j, :n, :n] = inverse(d)
 
 
 @_jit
@@ -645,12 +697,15 @@ def finite_and_bounded(q: np.ndarray, limit: float) -> bool:
 
 @_jit
 def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.ndarray,
-        md: Modes, vh: Vehicles, ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work,
-        hist: np.ndarray, rec_every: int, limit: float) -> tuple[int, int]:
+        md: Modes, vh: Vehicles, md_sub: Modes, vh_sub: Vehicles, ax: Axles, rl: Rail,
+        st: State, pk: Peaks, wk: Work, hist: np.ndarray, rec_every: int,
+        limit: float) -> tuple[int, int]:
     """Integrate up to ``n_steps`` steps of ``dt`` [s].
 
     A step that contains support crossings (``events`` [s], sorted) is split into
-    sub-steps ending at them (M19). Returns ``(bad, done)``: ``bad`` is 0, or the first
+    sub-steps ending at them (M19), whose coefficients are set in ``md_sub`` and
+    ``vh_sub`` (the same bridge and vehicles with their own coefficient arrays).
+    Returns ``(bad, done)``: ``bad`` is 0, or the first
     step whose state is non-finite or beyond ``limit`` (a diverged integration);
     ``done`` the steps integrated. Without a recorded history the run ends early once
     every axle has left the bridge and the free vibration can no longer raise any peak
@@ -677,8 +732,9 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
             h = tb - ta
             while first < V and ax.x0[vh.axle_hi[first] - 1] + v * (tb - h) > md.span:
                 first += 1
-            substep(tb, h, True, v, first, last, modes_for_step(md, h, exact),
-                    vehicles_for_step(vh, h), ax, rl, st, pk, wk)
+            modes_for_step(md_sub, h, exact)
+            vehicles_for_step(vh_sub, first, last, h)
+            substep(tb, h, True, v, first, last, md_sub, vh_sub, ax, rl, st, pk, wk)
             ta = tb
         h = t1 - ta
         while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
@@ -687,8 +743,9 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
         if ta == t0:
             substep(t1, dt, on_grid, v, first, last, md, vh, ax, rl, st, pk, wk)
         else:
-            substep(t1, h, on_grid, v, first, last, modes_for_step(md, h, exact),
-                    vehicles_for_step(vh, h), ax, rl, st, pk, wk)
+            modes_for_step(md_sub, h, exact)
+            vehicles_for_step(vh_sub, first, last, h)
+            substep(t1, h, on_grid, v, first, last, md_sub, vh_sub, ax, rl, st, pk, wk)
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
         if rec_every > 0 and step % rec_every == 0:
@@ -765,8 +822,11 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarr
               np.empty(N), np.empty(N), np.empty(N), np.empty((2, P)))
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     bad, done = run(float(sys.speed), float(dt), int(sys.n_steps), float(sys.zeta),
-                    sys.integrator == "exact-modal", support_crossings(sys), md, vh, ax, rl, st, pk,
-                    wk, hist, 1 if record else 0, divergence_limit(sys))
+                    sys.integrator == "exact-modal", support_crossings(sys), md, vh,
+                    md._replace(pred=np.zeros_like(pred), beta=np.zeros_like(beta),
+                                gamma=np.zeros_like(gamma)),
+                    vh._replace(d_inv=np.zeros_like(d_inv)), ax, rl, st, pk, wk, hist,
+                    1 if record else 0, divergence_limit(sys))
     if bad:
         raise NumericalError(
             f"integration diverged or became non-finite at t = {bad * dt:.4g} s "
