@@ -46,7 +46,9 @@ def main() -> None:
         p = plan(spec)
         spans = ", ".join(f"{k} m: {format_seconds(v)}" for k, v in p["seconds_by_span"].items())
         print(f"{spec.name} preset, {spec.integrator}: {p['time_steps']:.3e} steps, "
-              f"{p['steps_per_second_one_core']:.3e} steps/s/core with {p['workers']} cores busy "
+              f"{min(p['steps_per_second_by_span'].values()):.3e}-"
+              f"{max(p['steps_per_second_by_span'].values()):.3e} steps/s/core with "
+              f"{p['workers']} cores busy "
               f"(calibrated on {' and '.join(p['calibration'])}) -> projected "
               f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers", flush=True)
         print(f"  by span: {spans}", flush=True)
@@ -71,7 +73,7 @@ def main() -> None:
         with ThreadPoolExecutor(proj["workers"]) as pool:
             measured = list(pool.map(measure, picks))
         for s, el in zip(picks, measured, strict=True):
-            pr = (system_steps(paper, s) / proj["steps_per_second_one_core"]
+            pr = (system_steps(paper, s) / proj["steps_per_second_by_span"][f"{s.span:g}"]
                   + proj["setup_seconds_per_system"]) * 1.02
             print(f"system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz (81 speeds x 150 profiles, "
                   f"cores busy): {el:.1f} s measured, {pr:.1f} s projected ({el / pr:.2f})", flush=True)

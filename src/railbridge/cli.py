@@ -513,7 +513,9 @@ def study_plan(
     console.print(table)
     console.print(f"{p['systems']} systems x {p['profiles']} profiles x {p['speeds']} speeds = "
                   f"{p['analyses']:.4g} analyses, {p['time_steps']:.4g} time steps; measured "
-                  f"{p['steps_per_second_one_core']:.4g} steps/s per core (all profiles of a system, "
+                  f"{min(p['steps_per_second_by_span'].values()):.4g}-"
+                  f"{max(p['steps_per_second_by_span'].values()):.4g} steps/s per core (all profiles of a "
+                  f"system, "
                   f"all {p['workers']} cores busy; calibrated on {' and '.join(p['calibration'])})")
     console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
 

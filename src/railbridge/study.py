@@ -669,14 +669,14 @@ def system_steps(spec: StudySpec, system: System) -> int:
     return steps
 
 
-def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
+def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.0),
          workers: int | None = None) -> dict:
     """Number of analyses and projected wall time from a short measured calibration.
 
     Every system's step count follows from the time-step rule (the nominal count: the
     early end of the free vibration only makes runs shorter). The rate in steps per second
     is measured on the costliest system (shortest span, highest frequency) and the
-    cheapest (longest span, lowest frequency) at two speeds with the study's profile
+    cheapest (longest span, lowest frequency) at three speeds with the study's profile
     count, with every worker busy at once as in the study: on a machine whose cores share
     memory bandwidth a kernel runs slower when its neighbours run too.
     """
@@ -726,17 +726,28 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (40.0, 80.0),
 
         with ThreadPoolExecutor(n_workers) as pool:
             rates.append(float(np.mean(list(pool.map(calibrate, range(n_workers))))))
-    rate = float(np.mean(rates))  # steps per second for all profiles of one system, per core
+    # Steps per second (all profiles of one system, per core) depend on the span: more
+    # vehicles act on a longer bridge at once. Interpolated linearly between the two spans.
+    lo, hi = costliest.span, cheapest.span
+
+    def rate_at(span: float) -> float:
+        if len(rates) == 1 or hi == lo:
+            return float(np.mean(rates))
+        return float(rates[0] + (rates[-1] - rates[0]) * (span - lo) / (hi - lo))
+
+    rate = float(np.mean(rates))
     setup = float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits))
     total_steps = sum(by_span.values())
-    core_seconds = total_steps / rate + setup * spec.n_systems
     # A small allowance for statistics, store writes and scheduling per system.
     overhead = 0.02
-    per_span = {L: v / rate + setup * sum(1 for x in sy if x.span == L) for L, v in by_span.items()}
+    per_span = {L: v / rate_at(L) + setup * sum(1 for x in sy if x.span == L)
+                for L, v in by_span.items()}
+    core_seconds = sum(per_span.values())
     return {
         "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
         "speeds": len(spec.speeds), "analyses": spec.n_analyses,
         "time_steps": total_steps, "steps_per_second_one_core": rate,
+        "steps_per_second_by_span": {f"{k:g}": rate_at(k) for k in sorted(by_span)},
         "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in
                         dict.fromkeys([costliest, cheapest])],
         "workers": n_workers,
