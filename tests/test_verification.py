@@ -54,7 +54,8 @@ def test_sprung_mass_benchmark(cantero_bridge, damping, ramp, published_mm):
     # VBI-2D sprung-mass benchmark: dt = 1 ms, vehicle at the entry in static
     # equilibrium, run to t = L / v; tolerance 0.5 % as the issue asks.
     th = time_history(cantero_bridge, _sprung(damping), 25.0, _ramp() if ramp else None,
-                      points=[12.5], time_step=1e-3, approach=0.0, free_vibration=0.0)
+                      points=[12.5], time_step=1e-3, approach=0.0, free_vibration=0.0,
+                      integrator="newmark")  # the benchmark's own method
     col = 1 if ramp else 0
     w = th.deflection.values[:, 0, col]
     assert w.max() * 1e3 == pytest.approx(published_mm, rel=5e-3)
