@@ -35,11 +35,13 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``record``             --         modal history (optional)
 =====================  =========  ==========================================================
 
-The exact-modal coefficients ``pred`` (P0, P1), ``beta``, ``gamma`` (M14) come from
-:func:`railbridge.system.bridge_coefficients`.
+The exact-modal coefficients ``pred`` (P0, P1), ``beta``, ``gamma`` (M14) of the regular
+step come from :func:`railbridge.system.bridge_coefficients` (scipy's ``expm``); those of
+a sub-step from ``modes_for_step`` (a small ``expm`` here), which the NumPy path, using
+scipy for every sub-step, checks to 1e-9.
 
 Vehicle blocks ``D_j = M00 + dt/2 C00 + dt^2/4 K00`` are constant, so their inverses
-are computed once. A vehicle whose last axle has left the bridge can no longer act on
+are computed once per step length. A vehicle whose last axle has left the bridge can no longer act on
 it and is dropped; a vehicle still on the approach is not integrated either: its
 stationary state there is known in closed form (:func:`railbridge.system.initial_state`)
 and it enters the integration at the step before its first axle reaches the bridge.
