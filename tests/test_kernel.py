@@ -10,11 +10,15 @@ from railbridge.trains import Train, get_train
 from railbridge.vehicles import MovingForce, RailVehicle, SprungMass
 
 
-def _compare(bridge, train, speed, profiles, dt, approach=5.0, free=0.1):
-    sys = build_system(bridge, train, speed, dt, approach, free)
+def _setup(bridge, train, speed, profiles, dt, approach=5.0, free=0.1, integrator="newmark",
+           points=21):
+    sys = build_system(bridge, train, speed, dt, approach, free, integrator=integrator)
     ex = wheel_input(profiles, sys.x0.min() - 1, bridge.span + 30, 0.05)
-    s0 = initial_state(sys, profiles, ex)
-    pts = np.linspace(0, bridge.span, 21)
+    return sys, ex, initial_state(sys, profiles, ex), np.linspace(0, bridge.span, points)
+
+
+def _compare(bridge, train, speed, profiles, dt, approach=5.0, free=0.1):
+    sys, ex, s0, pts = _setup(bridge, train, speed, profiles, dt, approach, free)
     a = integrate_numpy(sys, ex, s0, pts, record=True)
     b = kernel.integrate(sys, ex, s0, pts, record=True)
     for key in ("peak_deflection", "peak_acceleration"):
@@ -67,10 +71,7 @@ def test_simulate_backends_agree(case_bridge, speed):
 def test_kernel_matches_numpy_exact_modal(case_bridge):
     train = Train("two", get_train("railjet").vehicles[:2])
     prof = harmonic_profiles(german_spectrum(1.0), 3, seed=5)
-    sys = build_system(case_bridge, train, 70.0, 1e-3, 5.0, 0.1, integrator="exact-modal")
-    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
-    s0 = initial_state(sys, prof, ex)
-    pts = np.linspace(0, case_bridge.span, 21)
+    sys, ex, s0, pts = _setup(case_bridge, train, 70.0, prof, 1e-3, integrator="exact-modal")
     a = integrate_numpy(sys, ex, s0, pts)
     b = kernel.integrate(sys, ex, s0, pts)
     for key in ("peak_deflection", "peak_acceleration"):
@@ -83,10 +84,8 @@ def test_early_end_of_free_vibration_changes_no_peak(case_bridge):
     train = Train("two", get_train("railjet").vehicles[:2])
     prof = harmonic_profiles(german_spectrum(1.0), 4, seed=8)
     # 50 m/s is far from resonance, so the free vibration after the train is small.
-    sys = build_system(case_bridge, train, 50.0, 1e-3, 5.0, 2.0, integrator="exact-modal")
-    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
-    s0 = initial_state(sys, prof, ex)
-    pts = np.linspace(0, case_bridge.span, 21)
+    sys, ex, s0, pts = _setup(case_bridge, train, 50.0, prof, 1e-3, free=2.0,
+                              integrator="exact-modal")
     short = kernel.integrate(sys, ex, s0, pts)
     full = kernel.integrate(sys, ex, s0, pts, record=True)
     assert short["steps"] < 0.9 * sys.n_steps and full["steps"] == sys.n_steps
@@ -100,10 +99,8 @@ def test_peak_bound_never_skips_a_peak(case_bridge):
     the dense path searches every point at every step: identical peaks and places."""
     train = Train("one", get_train("railjet").vehicles[1:2])
     prof = harmonic_profiles(german_spectrum(1.0), 5, seed=2)
-    sys = build_system(case_bridge, train, 83.0, 2e-3, 0.0, 0.3, integrator="exact-modal")
-    ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.05)
-    s0 = initial_state(sys, prof, ex)
-    pts = np.linspace(0, case_bridge.span, 61)
+    sys, ex, s0, pts = _setup(case_bridge, train, 83.0, prof, 2e-3, 0.0, 0.3,
+                              integrator="exact-modal", points=61)
     a = integrate_numpy(sys, ex, s0, pts)
     b = kernel.integrate(sys, ex, s0, pts)
     for key in ("deflection_point", "acceleration_point"):

@@ -64,6 +64,7 @@ from .system import (
     empty_peaks,
     support_crossings,
 )
+from .system import parabola_peak as _parabola_peak  # plain Python, compiled below
 
 __all__ = ["integrate"]
 
@@ -431,18 +432,7 @@ def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, 
     return best, at
 
 
-@_jit
-def parabola_peak(t0: float, y0: float, t1: float, y1: float, t2: float, y2: float) -> float:
-    """Vertex of the parabola through three samples whose middle one is the largest (M20);
-    ``y1`` when it is not a local maximum."""
-    if not (y0 <= y1 and y2 <= y1 and t1 > t0 and t2 > t1):
-        return y1
-    h0, h1 = t1 - t0, t2 - t1
-    c = ((y2 - y1) / h1 + (y0 - y1) / h0) / (h0 + h1)
-    if not c < 0.0:
-        return y1
-    b = (y2 - y1) / h1 - c * h1
-    return y1 - b * b / (4.0 * c)
+parabola_peak = _jit(_parabola_peak)
 
 
 @_jit
@@ -485,6 +475,9 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
         for p in range(P):
             bw[p] += c * abs(st.q[n, p])
             ba[p] += c * abs(st.ddq[n, p])
+    # Deflection and acceleration are written out rather than shared through a helper:
+    # a call per quantity here (or nested per-quantity tuples) made the kernel 20-28 %
+    # slower in benchmarks/bench_kernel.py.
     for p in range(P):
         if bw[p] > pk.w[p]:
             val, at = peak_over_points(pk.shapes, st.q, p)

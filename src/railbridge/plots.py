@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 
 from .statistics import response_statistics  # noqa: E402
 
@@ -49,8 +50,6 @@ def plot_spectra(ds: xr.Dataset, path: str | Path, max_samples: int = 150) -> li
             n = min(peaks.shape[1], max_samples)
             if n:
                 # One collection instead of n lines: drawing and PDF writing stay fast.
-                from matplotlib.collections import LineCollection
-
                 segs = np.stack([np.broadcast_to(v[:, None], peaks[:, :n].shape), peaks[:, :n]],
                                 axis=-1).transpose(1, 0, 2)
                 ax.add_collection(LineCollection(segs, colors="0.75", linewidths=0.4, alpha=0.5,

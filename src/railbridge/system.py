@@ -538,8 +538,8 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np
             for (rows, s0), (_, u0, v0, a0) in zip(frozen, held, strict=True):
                 if step <= s0:
                     u[rows], vel[rows], acc[rows] = u0, v0, a0
-            crossing = bool(ends) and tb != t1 or bool(
-                ev < events.size and abs(events[ev] - t1) <= tol and tb == t1)
+            # A sub-step ends at a crossing; the step's end may fall on one too.
+            crossing = tb != t1 or bool(ev < events.size and abs(events[ev] - t1) <= tol)
             _update_peaks(out, shapes @ u[:N], shapes @ acc[:N], tb, track, crossing)
             ta = tb
         if not np.all(np.abs(u[:N]) <= divergence_limit(sys)):
@@ -565,9 +565,12 @@ def empty_peaks(P: int) -> dict[str, np.ndarray]:
     }
 
 
-def _parabola_peak(t0, y0, t1, y1, t2, y2):
-    """Vertex of the parabola through three samples whose middle one is the largest
-    (docs/model.md, eq. M20); ``y1`` when it is not a local maximum."""
+def parabola_peak(t0: float, y0: float, t1: float, y1: float, t2: float, y2: float) -> float:
+    """Vertex of the parabola through three samples ``(t, y)`` whose middle one is the
+    largest (docs/model.md, eq. M20); ``y1`` when it is not a local maximum.
+
+    Plain Python on scalars, so that the kernel compiles this same function.
+    """
     if not (y0 <= y1 and y2 <= y1 and t1 > t0 and t2 > t1):
         return y1
     h0, h1 = t1 - t0, t2 - t1
@@ -590,7 +593,7 @@ def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict
         tr = track[name]
         for p in np.nonzero(tr["pending"])[0] if not crossing else []:
             k = out[f"{name}_point"][p]
-            out[f"peak_{name}"][p] = _parabola_peak(tr["t_before"][p], tr["before"][p],
+            out[f"peak_{name}"][p] = parabola_peak(tr["t_before"][p], tr["before"][p],
                                                     out[f"{name}_time"][p], tr["raw"][p], t, val[k, p])
         tr["pending"][:] = False
         idx = np.argmax(val, axis=0)
