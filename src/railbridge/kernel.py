@@ -177,9 +177,12 @@ class Work(NamedTuple):
 
 
 _jit = numba.njit(cache=True, nogil=True)
+# Stages are called only from compiled code: without the CPython wrapper (which
+# unboxes every field of every named tuple) each one compiles several times faster.
+_stage = numba.njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
-@_jit
+@_stage
 def predict_modes(md: Modes, st: State, wk: Work) -> None:
     """Bridge predictors, right-hand side and diagonal operator (eqs. M9-M10)."""
     N, P = st.q.shape
@@ -196,7 +199,7 @@ def predict_modes(md: Modes, st: State, wk: Work) -> None:
         wk.s_bb[n, n] = md.m + md.gamma[n] * md.c[n] + md.beta[n] * md.k[n]
 
 
-@_jit
+@_stage
 def predict_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
     """Newmark predictors of one vehicle and ``b_v = -C00 y'~ - K00 y~`` (eqs. M9-M10)."""
     nj, o = vh.n_int[j], vh.offset[j]
@@ -220,7 +223,7 @@ def predict_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> Non
     wk.touches[j] = False
 
 
-@_jit
+@_stage
 def rail_cell(rl: Rail, xi: float) -> tuple[int, float, float]:
     """Grid cell and linear weights of position ``xi`` [m]."""
     s = (xi - rl.x_start) / rl.h
@@ -230,7 +233,7 @@ def rail_cell(rl: Rail, xi: float) -> tuple[int, float, float]:
     return gi, 1.0 - w1, w1
 
 
-@_jit
+@_stage
 def wheel_input(xi: float, on: bool, v: float, md: Modes, rl: Rail, wk: Work) -> tuple[int, float, float]:
     """Wheel predictors ``yw~``, ``yw'~`` at position ``xi`` (eq. M5); mode shapes if on."""
     gi, w0, w1 = rail_cell(rl, xi)
@@ -256,7 +259,7 @@ def wheel_input(xi: float, on: bool, v: float, md: Modes, rl: Rail, wk: Work) ->
 
 
 
-@_jit
+@_stage
 def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float, dt: float,
              md: Modes, vh: Vehicles, ax: Axles, rl: Rail, wk: Work) -> None:
     """One axle's terms of the coupled system (eqs. M4, M8), with the wheel predictors in ``wk``."""
@@ -312,7 +315,7 @@ def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float,
                                  + md.beta[n] * (ka * wk.phi[n] + ca * v * wk.dphi[n]))
 
 
-@_jit
+@_stage
 def condense_vehicle(j: int, vh: Vehicles, wk: Work) -> None:
     """Schur complement of one vehicle onto the modes (eq. M12)."""
     nj, o = vh.n_int[j], vh.offset[j]
@@ -345,7 +348,7 @@ def condense_vehicle(j: int, vh: Vehicles, wk: Work) -> None:
                     wk.b_b[n, p] -= cf * wk.g[o + a, p]
 
 
-@_jit
+@_stage
 def solve_modes(wk: Work, ddq: np.ndarray) -> None:
     """``S^ q'' = b^`` for every profile: LU with partial pivoting (eq. M13).
 
@@ -379,7 +382,7 @@ def solve_modes(wk: Work, ddq: np.ndarray) -> None:
             ddq[c, p] = b[c, p] * inv
 
 
-@_jit
+@_stage
 def correct_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
     """``y0'' = g - X q''`` (eq. M13) and the Newmark correctors (eq. M11)."""
     nj, o = vh.n_int[j], vh.offset[j]
@@ -398,7 +401,7 @@ def correct_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> Non
             st.dy[o + a, p] = wk.dy_pred[o + a, p] + half * st.ddy[o + a, p]
 
 
-@_jit
+@_stage
 def correct_modes(md: Modes, st: State, wk: Work) -> None:
     """``q = q~ + beta q''``, ``q' = q'~ + gamma q''`` (eq. M11)."""
     N, P = st.q.shape
@@ -408,7 +411,7 @@ def correct_modes(md: Modes, st: State, wk: Work) -> None:
             st.dq[n, p] = wk.dq_pred[n, p] + md.gamma[n] * st.ddq[n, p]
 
 
-@_jit
+@_stage
 def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, int]:
     """``max_k |sum_n phi_n(x_k) q_n|`` for profile p and the point where it occurs (M15).
 
@@ -435,7 +438,7 @@ def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, 
 parabola_peak = _jit(_parabola_peak)
 
 
-@_jit
+@_stage
 def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
     acc = 0.0
     for n in range(shapes.shape[1]):
@@ -443,7 +446,7 @@ def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
     return abs(acc)
 
 
-@_jit
+@_stage
 def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> None:
     """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20).
 
@@ -505,7 +508,7 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
     pk.last_crossing[0] = crossing
 
 
-@_jit
+@_stage
 def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> bool:
     """True when no future free vibration can exceed any profile's running peaks (eq. M17).
 
@@ -529,7 +532,7 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
     return True
 
 
-@_jit
+@_stage
 def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Product of two small square matrices (plain loops: nothing for numba to bind)."""
     n = a.shape[0]
@@ -543,7 +546,7 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-@_jit
+@_stage
 def inverse(a: np.ndarray) -> np.ndarray:
     """Inverse of a small matrix by Gauss-Jordan elimination with partial pivoting."""
     n = a.shape[0]
@@ -574,7 +577,7 @@ def inverse(a: np.ndarray) -> np.ndarray:
     return inv
 
 
-@_jit
+@_stage
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential of a small matrix: scaling and squaring of an 18-term Taylor sum
     (truncation below 1e-20 once the scaled norm is at most 1/2)."""
@@ -600,7 +603,7 @@ def expm(a: np.ndarray) -> np.ndarray:
     return result
 
 
-@_jit
+@_stage
 def modes_for_step(md: Modes, h: float, exact: bool) -> None:
     """Set the modal coefficients of (M9), (M11), (M14) of ``md`` for a step of h [s]."""
     N = md.kappa.shape[0]
@@ -634,7 +637,7 @@ def modes_for_step(md: Modes, h: float, exact: bool) -> None:
         gamma[n] = (hm[1, 0] * g1[0] + hm[1, 1] * g1[1]) * m
 
 
-@_jit
+@_stage
 def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
     """Set ``D^-1`` of the integrated vehicles of ``vh`` for a step of h [s] (M12)."""
     for j in range(first, last):
@@ -644,10 +647,13 @@ def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
             for a in range(n):
                 for c in range(n):
                     d[a, c] = vh.m00[j, a, c] + 0.5 * h * vh.c00[j, a, c] + 0.25 * h * h * vh.k00[j, a, c]
-            vh.d_inv[j, :n, :n] = inverse(d)
+            d_inv = inverse(d)
+            for a in range(n):
+                for c in range(n):
+                    vh.d_inv[j, a, c] = d_inv[a, c]
 
 
-@_jit
+@_stage
 def substep(t: float, h: float, crossing: bool, v: float, first: int, last: int, md: Modes,
             vh: Vehicles, ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work) -> None:
     """One (sub-)step ``t - h -> t`` of all stages (M9-M16); an axle acts on the bridge
@@ -671,7 +677,7 @@ def substep(t: float, h: float, crossing: bool, v: float, first: int, last: int,
     update_peaks(t, crossing, pk, st, wk)
 
 
-@_jit
+@_stage
 def record(r: int, st: State, hist: np.ndarray) -> None:
     N, P = st.q.shape
     for n in range(N):
@@ -681,7 +687,7 @@ def record(r: int, st: State, hist: np.ndarray) -> None:
             hist[r, 2, n, p] = st.ddq[n, p]
 
 
-@_jit
+@_stage
 def finite_and_bounded(q: np.ndarray, limit: float) -> bool:
     for n in range(q.shape[0]):
         for p in range(q.shape[1]):
@@ -720,27 +726,28 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
             last += 1
         while ev < events.shape[0] and events[ev] <= t0 + tol:
             ev += 1
+        # One call site for ``substep`` (it is large, and every call site is compiled
+        # into ``run`` separately): the step's sub-steps end at the crossings inside it
+        # and then at t1.
         ta = t0
-        while ev < events.shape[0] and events[ev] < t1 - tol:
-            tb = events[ev]
-            ev += 1
-            h = tb - ta
-            while first < V and ax.x0[vh.axle_hi[first] - 1] + v * (tb - h) > md.span:
+        while ta < t1:
+            if ev < events.shape[0] and events[ev] < t1 - tol:
+                tb = events[ev]
+                ev += 1
+                crossing = True
+            else:
+                tb = t1
+                crossing = ev < events.shape[0] and abs(events[ev] - t1) <= tol
+            regular = ta == t0 and tb == t1
+            h = dt if regular else tb - ta
+            while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
                 first += 1
-            modes_for_step(md_sub, h, exact)
-            vehicles_for_step(vh_sub, first, last, h)
-            substep(tb, h, True, v, first, last, md_sub, vh_sub, ax, rl, st, pk, wk)
+            if not regular:
+                modes_for_step(md_sub, h, exact)
+                vehicles_for_step(vh_sub, first, last, h)
+            substep(tb, h, crossing, v, first, last, md if regular else md_sub,
+                    vh if regular else vh_sub, ax, rl, st, pk, wk)
             ta = tb
-        h = t1 - ta
-        while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
-            first += 1
-        on_grid = ev < events.shape[0] and abs(events[ev] - t1) <= tol
-        if ta == t0:
-            substep(t1, dt, on_grid, v, first, last, md, vh, ax, rl, st, pk, wk)
-        else:
-            modes_for_step(md_sub, h, exact)
-            vehicles_for_step(vh_sub, first, last, h)
-            substep(t1, h, on_grid, v, first, last, md_sub, vh_sub, ax, rl, st, pk, wk)
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
         if rec_every > 0 and step % rec_every == 0:
