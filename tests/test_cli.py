@@ -23,7 +23,7 @@ SMALL = textwrap.dedent("""
     quality = 0.5
     harmonics = 200
     [analysis]
-    speeds = [60, 80, 10]
+    speeds = {start = 60, stop = 80, step = 10}
     profiles = 4
     seed = 3
     """)
@@ -97,7 +97,7 @@ def test_csv_profile_run(tmp_path):
     np.savetxt(tmp_path / "prof.csv", np.column_stack([x, 1e-3 * np.sin(x / 4)]), delimiter=",",
                header="x,r", comments="")
     cfg = tmp_path / "c.toml"
-    cfg.write_text('[irregularity]\nprofile_file = "prof.csv"\n[analysis]\nspeeds = [50, 50, 1]\n')
+    cfg.write_text('[irregularity]\nprofile_file = "prof.csv"\n[analysis]\nspeeds = [50]\n')
     out = tmp_path / "o"
     res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
     assert res.exit_code == 0, res.output
@@ -114,8 +114,8 @@ def test_csv_profile_run(tmp_path):
 def small_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("run")
     cfg = d / "c.toml"
-    cfg.write_text(SMALL.replace("profiles = 4", "profiles = 12").replace(
-        "speeds = [60, 80, 10]", "speeds = [50, 80, 10]") + "[statistics]\nresamples = 500\n")
+    cfg.write_text(SMALL.replace("profiles = 4", "profiles = 20").replace(
+        "start = 60", "start = 50") + "[statistics]\nresamples = 500\n")
     out = d / "out"
     res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
     assert res.exit_code == 0, res.output

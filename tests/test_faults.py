@@ -10,7 +10,7 @@ from railbridge.study import StudySpec, run_study, study_status, verify_store
 
 SPEC = StudySpec(name="faults", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
                  damping=("prestressed",), qualities=(0.5, 1.0), speeds=(60.0, 85.0),
-                 profiles=6, harmonics=100, resamples=100)
+                 profiles=20, harmonics=100, resamples=100)
 
 
 def _load(path):
@@ -59,7 +59,7 @@ def test_disk_error_is_reported_and_earlier_regions_survive(tmp_path, monkeypatc
     cfg = tmp_path / "faults.toml"
     cfg.write_text('name = "faults"\n[grid]\nspans = [15.0, 25.0]\nfrequencies = 1\nmasses = 1\n'
                    'damping = ["prestressed"]\nqualities = [0.5, 1.0]\n[analysis]\n'
-                   'speeds = [60.0, 85.0]\nprofiles = 6\n[irregularity]\nharmonics = 100\n'
+                   'speeds = [60.0, 85.0]\nprofiles = 20\n[irregularity]\nharmonics = 100\n'
                    '[statistics]\nresamples = 100\n')
     cli_store = tmp_path / "cli.zarr"
     out = CliRunner().invoke(app, ["study", "run", str(cfg), "--store", str(cli_store),

@@ -19,7 +19,7 @@ RUN = {
     "train": {"name": "railjet", "model": "interaction"},
     "irregularity": {"psd": "german", "quality": 1.0, "harmonics": 1000,
                      "wavelengths": [2.0, 100.0]},
-    "analysis": {"speeds": [10.0, 90.0, 1.0], "profiles": 150, "seed": 2019,
+    "analysis": {"speeds": {"start": 10.0, "stop": 90.0, "step": 1.0}, "profiles": 150, "seed": 2019,
                  "time_step": "auto", "approach": 10.0, "free_vibration": 1.0, "points": 61},
     "statistics": {"pf": 1e-3, "resamples": 5000},
 }
@@ -34,7 +34,7 @@ TRAIN = {"name": "t", "vehicles": [
      "count": 2}]}
 STUDY = {"preset": "quick", "grid": {"spans": [10.0, 20.0], "frequencies": 2, "masses": 1,
                                      "damping": ["steel"], "qualities": [0.5]},
-         "analysis": {"speeds": [40, 90, 10], "profiles": 8}}
+         "analysis": {"speeds": {"start": 40, "stop": 90, "step": 10}, "profiles": 20}}
 
 # Deterministic in CI (a fixed set of examples), exploring new ones on developers' machines.
 SETTINGS = settings(max_examples=int(os.environ.get("RAILBRIDGE_FUZZ_EXAMPLES", "150")),

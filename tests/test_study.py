@@ -27,7 +27,7 @@ from railbridge.study import (
 
 TINY = StudySpec(name="tiny", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
                  damping=("prestressed",), qualities=(0.5, 1.0), speeds=(50.0, 70.0, 90.0),
-                 profiles=6, harmonics=100, resamples=100, train="railjet")
+                 profiles=20, harmonics=100, resamples=100, train="railjet")
 
 TINY_TOML = textwrap.dedent("""
     name = "tiny"
@@ -38,8 +38,8 @@ TINY_TOML = textwrap.dedent("""
     damping = ["prestressed"]
     qualities = [1.0]
     [analysis]
-    speeds = [40, 90, 10]
-    profiles = 6
+    speeds = {start = 40, stop = 90, step = 10}
+    profiles = 20
     [irregularity]
     harmonics = 100
     [statistics]
@@ -132,14 +132,14 @@ def test_incompatible_store_refused(tmp_path):
 
     store = tmp_path / "s.zarr"
     small = StudySpec(name="one", spans=(20.0,), n_frequencies=1, n_masses=1,
-                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=4,
+                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=20,
                       harmonics=50, resamples=50)
     run_study(small, store, workers=1)
     zarr.open_group(str(store), mode="r+").attrs["store_format"] = 999
     with pytest.raises(ValueError, match="store format 999"):
         run_study(small, store, workers=1)
     other = StudySpec(name="two", spans=(20.0,), n_frequencies=1, n_masses=1,
-                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=4)
+                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=20)
     zarr.open_group(str(store), mode="r+").attrs["store_format"] = STORE_FORMAT
     with pytest.raises(ValueError, match="different study"):
         run_study(other, store, workers=1)

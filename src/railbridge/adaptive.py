@@ -7,6 +7,7 @@ of a fixed-size run with the same seed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -15,18 +16,28 @@ import xarray as xr
 from .bridge import Bridge
 from .irregularity import Spectrum, harmonic_profiles
 from .simulate import simulate
-from .statistics import QUANTITIES, bootstrap, convergence
+from .statistics import MIN_BOOTSTRAP_PROFILES, QUANTITIES, bootstrap, convergence, not_estimable_reason
 from .trains import Train
 
 __all__ = ["simulate_adaptive", "required_now"]
 
 
-def required_now(ds: xr.Dataset, s_limit: float, resamples: int = 2000, seed: int = 0) -> int:
-    """Largest required sample size over speeds, both peaks, mean and std."""
-    worst = 0
+def required_now(ds: xr.Dataset, s_limit: float, resamples: int = 2000, seed: int = 0) -> float:
+    """Largest required sample size over speeds, both peaks, mean and std.
+
+    NaN when it is not estimable (fewer than MIN_BOOTSTRAP_PROFILES profiles, or
+    no spread of a peak at all, see :func:`railbridge.statistics.not_estimable_reason`).
+    """
+    worst = 0.0
     for q, _ in QUANTITIES:
+        if not_estimable_reason(ds[f"peak_{q}"], MIN_BOOTSTRAP_PROFILES) is not None:
+            return math.nan
         cv = convergence(bootstrap(ds[f"peak_{q}"], resamples=resamples, seed=seed), [s_limit])
-        worst = max(worst, int(cv["required_means"].max()), int(cv["required_stds"].max()))
+        for name in ("required_means", "required_stds"):
+            values = cv[name].values
+            if not np.isfinite(values).all():
+                return math.nan
+            worst = max(worst, float(values.max()))
     return worst
 
 
@@ -57,12 +68,18 @@ def simulate_adaptive(bridge: Bridge, train: Train, speeds, spectrum: Spectrum, 
         n += count
         ds = xr.concat(parts, dim="profile", data_vars="minimal", coords="minimal",
                        compat="override") if len(parts) > 1 else parts[0]
-        need = required_now(ds, s_limit, resamples, seed) if n >= 4 else n + batch
+        estimate = required_now(ds, s_limit, resamples, seed)
+        no_spread = any(not_estimable_reason(ds[f"peak_{q}"]) is not None for q, _ in QUANTITIES)
+        if no_spread:  # more profiles cannot help: every profile gives the same peaks
+            need = math.nan
+            break
+        need = estimate if math.isfinite(estimate) else n + batch
         if progress is not None:
             progress(min(1.0, n / max(need, 1)))
         if need <= n or n >= max_profiles:
             break
-    ds.attrs["required_profiles"] = int(need)
-    ds.attrs["adaptive_converged"] = int(need <= n)
+    # -1: not estimable (no spread of the peaks; the reason is in the summary).
+    ds.attrs["required_profiles"] = int(need) if math.isfinite(need) else -1
+    ds.attrs["adaptive_converged"] = int(math.isfinite(need) and need <= n)
     ds.attrs["adaptive_criterion"] = s_limit
     return ds

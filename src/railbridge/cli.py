@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import math
 import os
-import shutil
 import sys
 import tempfile
 import warnings
@@ -12,7 +13,6 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import tomli_w
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -39,12 +39,21 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
+def _warn_lines(caught) -> list[str]:
+    """Distinct messages of caught warnings, in order."""
+    return list(dict.fromkeys(str(w.message) for w in caught))
+
+
 @app.command()
 def run(
     config: Annotated[Path | None, typer.Argument(help="Run configuration TOML (default: the "
                                                   "paper's case study).")] = None,
-    outdir: Annotated[Path, typer.Option("-o", "--outdir", help="Output folder.")] = Path("out"),
-    workers: Annotated[int | None, typer.Option(help="Threads (default: all cores).")] = None,
+    outdir: Annotated[Path, typer.Option("-o", "--outdir", help="Output folder (written as a "
+                                         "whole).")] = Path("out"),
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace OUTDIR, as a whole, "
+                                            "if it holds an earlier run.")] = False,
+    workers: Annotated[int | None, typer.Option(min=1, help="Threads (default: all cores).")
+                       ] = None,
     history: Annotated[list[float] | None, typer.Option(
         "--history", help="Also write time histories at this speed [m/s] (repeatable) to "
         "OUTDIR/histories.zarr (group v<speed>).")] = None,
@@ -53,59 +62,114 @@ def run(
 ) -> None:
     """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
     statistics.csv, config.toml and figures in OUTDIR."""
-    from .config import build_run, load_config
+    from .config import build_run, load_config, run_cost
     from .irregularity import Spectrum
+    from .outputs import check_outdir, output_lock, write_run
+    from .simulate import RailbridgeWarning, plausibility
+    from .study import StoreLockedError
 
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            cfg = load_config(config)
+            bridge, train, profiles, speeds, kwargs = build_run(cfg)
+            cost = run_cost(cfg, bridge, train, speeds, workers)
+            check_outdir(outdir, overwrite)
+            _check_history(history, history_profiles, cfg)
+        except InputError as exc:
+            _fail(str(exc.located(config)))
     try:
-        cfg = load_config(config)
-        bridge, train, profiles, speeds, kwargs = build_run(cfg)
-    except InputError as exc:
-        _fail(str(exc.located(config)))
-        return
+        lock = output_lock(outdir)
+        lock.__enter__()
+    except StoreLockedError as exc:
+        why = str(exc).split(": ", 1)[-1].replace("another run", "another railbridge run")
+        _fail(f"-o {outdir}: {why.replace('this store', 'this folder')}")
+    notes = _warn_lines(caught)
+    for note in notes:
+        err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
     resolved = cfg.resolved()
     an, st = cfg.analysis, cfg.statistics
     auto = isinstance(profiles, Spectrum)
     n_prof = ("auto" if auto else profiles.n_profiles if profiles is not None else 0)
     console.print(f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
                   f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
-                  f"{len(speeds)} speeds x {n_prof} profiles + reference")
+                  f"{len(speeds)} speeds x {n_prof} profiles + reference "
+                  f"(estimated {_estimate_text(cost)})")
+    try:
+        check_outdir(outdir, overwrite)  # again: another run may have finished meanwhile
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RailbridgeWarning)
+            ds = _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers)
+            histories = (_histories(bridge, train, profiles, history, history_profiles, kwargs,
+                                    an.seed, cfg.irregularity.harmonics) if history else None)
+        for note in _warn_lines(caught):
+            if note not in notes:
+                err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
+                notes.append(note)
+        ds, info = write_run(ds, resolved, outdir, pf=st.pf, resamples=st.resamples,
+                             acceleration_limit=st.acceleration_limit,
+                             significance=st.significance, seed=an.seed, histories=histories,
+                             notes=notes)
+    except NumericalError as exc:
+        hints = plausibility(bridge, train, speeds)
+        _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
+    except InputError as exc:
+        _fail(str(exc.located(config)))
+    except OSError as exc:
+        _fail(f"-o {outdir}: cannot write the results ({exc.strerror or exc})")
+    finally:
+        lock.__exit__(None, None, None)
+    for note in info["warnings"]:
+        if note not in notes:
+            err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
+    _print_summary(ds, info)
+    extra = ", histories.zarr" if history else ""
+    console.print(f"wrote {outdir}/: results.zarr, summary.json, statistics.csv, config.toml, "
+                  f"spectra.png, amplification.png, profiles.png (and .pdf){extra}")
+
+
+def _estimate_text(cost: dict) -> str:
+    from .study import format_seconds
+
+    return (f"{cost['time_steps']:.3g} time steps, up to {format_seconds(cost['seconds'])}, "
+            f"{cost['memory_bytes'] / 2**20:.3g} MiB")
+
+
+def _check_history(history: list[float] | None, n_prof: int, cfg) -> None:
+    """``--history`` speeds and profile count, checked before any computing."""
+    for v in history or []:
+        if not (0.1 <= v <= 250.0):
+            raise InputError(f"speed {v:g} is outside 0.1-250 m/s", "--history")
+    an, irr = cfg.analysis, cfg.irregularity
+    random = irr.psd != "none" and an.profiles != 0 and irr.profile_file is None
+    if history and random and an.profiles != "auto" and n_prof > int(an.profiles):
+        raise InputError(f"{n_prof} but the run has only {an.profiles} profiles",
+                         "--history-profiles")
+
+
+def _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers):
+    from .irregularity import Spectrum
+
+    an = cfg.analysis
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                   TimeRemainingColumn(), console=console, transient=False) as bar:
         task = bar.add_task("simulating", total=1.0)
-        try:
-            if auto:
-                from .adaptive import simulate_adaptive
-                ds = simulate_adaptive(bridge, train, speeds, profiles,
-                                       harmonics=cfg.irregularity.harmonics, seed=an.seed,
-                                       s_limit=an.criterion, batch=an.batch_profiles,
-                                       max_profiles=an.max_profiles, workers=workers,
-                                       progress=lambda f: bar.update(task, completed=f), **kwargs)
-            else:
-                from .simulate import simulate
-                ds = simulate(bridge, train, speeds, profiles, workers=workers,
-                              progress=lambda f: bar.update(task, completed=f), **kwargs)
-        except InputError as exc:
-            _fail(str(exc.located(config)))
-            return
-        except ValueError as exc:
-            _fail(str(exc))
-            return
-        except NumericalError as exc:
-            _fail(str(exc))
-            return
-    _write_outputs(ds, resolved, outdir, st.pf, st.resamples, st.acceleration_limit,
-                   st.significance, an.seed)
-    if history:
-        _write_histories(bridge, train, profiles, history, history_profiles, kwargs, outdir,
-                         an.seed, cfg.irregularity.harmonics)
+        if isinstance(profiles, Spectrum):
+            from .adaptive import simulate_adaptive
+            return simulate_adaptive(bridge, train, speeds, profiles,
+                                     harmonics=cfg.irregularity.harmonics, seed=an.seed,
+                                     s_limit=an.criterion, batch=an.batch_profiles,
+                                     max_profiles=an.max_profiles, workers=workers,
+                                     progress=lambda f: bar.update(task, completed=f), **kwargs)
+        from .simulate import simulate
+        return simulate(bridge, train, speeds, profiles, workers=workers,
+                        progress=lambda f: bar.update(task, completed=f), **kwargs)
 
 
-def _write_histories(bridge, train, profiles, speeds, n_prof, kwargs, outdir: Path, seed: int,
-                     harmonics: int) -> None:
+def _histories(bridge, train, profiles, speeds, n_prof, kwargs, seed: int,
+               harmonics: int) -> dict:
     """Deflection and acceleration histories at L/4, L/2, 3L/4 for a few profiles."""
-    import warnings as _w
-
     from .irregularity import HarmonicProfiles, Spectrum, harmonic_profiles
     from .simulate import time_history
 
@@ -114,80 +178,14 @@ def _write_histories(bridge, train, profiles, speeds, n_prof, kwargs, outdir: Pa
     elif isinstance(profiles, HarmonicProfiles):
         profiles = HarmonicProfiles(profiles.omega, profiles.amplitude, profiles.phase[:n_prof])
     kw = {k: v for k, v in kwargs.items() if k != "points"}
-    path = outdir / "histories.zarr"
-    for v in speeds:
-        th = time_history(bridge, train, float(v), profiles,
-                          points=[bridge.span / 4, bridge.span / 2, 3 * bridge.span / 4], **kw)
-        with _w.catch_warnings():
-            _w.simplefilter("ignore", UserWarning)
-            th.to_zarr(path, group=f"v{float(v):g}", mode="a" if path.exists() else "w")
-    console.print(f"wrote {path} (groups {', '.join(f'v{float(v):g}' for v in speeds)})")
+    return {float(v): time_history(bridge, train, float(v), profiles,
+                                   points=[bridge.span / 4, bridge.span / 2, 3 * bridge.span / 4],
+                                   **kw)
+            for v in dict.fromkeys(speeds)}
 
 
-def _write_outputs(ds, resolved: dict, outdir: Path, pf: float, resamples: int,
-                   acceleration_limit: float, significance: float, seed: int) -> None:
-    import csv
-
-    from .plots import plot_amplification, plot_profiles, plot_spectra
-    from .statistics import analyse, fit_distributions, statistics_table, summary
-
-    ds = ds.merge(analyse(ds, pf=pf, resamples=resamples, seed=seed))
-    ds.attrs["config"] = json.dumps(resolved)
-    ds.attrs["railbridge_version"] = __version__
-    ds.attrs["seed"] = seed
-    info = summary(ds, pf=pf, acceleration_limit=acceleration_limit)
-    if "required_profiles" in ds.attrs:
-        info["adaptive"] = {"profiles_run": int(ds.sizes["profile"]),
-                            "required": int(ds.attrs["required_profiles"]),
-                            "converged": bool(ds.attrs["adaptive_converged"]),
-                            "criterion": float(ds.attrs["adaptive_criterion"])}
-    if ds.sizes["profile"] >= 8:
-        fits = {q: fit_distributions(ds[f"peak_{q}"], significance)
-                for q in ("deflection", "acceleration")}
-        info["fits"] = {q: {str(d): {"acceptance_rate": float(f.acceptance_rate.sel(distribution=d)),
-                                     "mean_p_value": float(f.mean_p_value.sel(distribution=d))}
-                            for d in f.distribution.values} for q, f in fits.items()}
-    # Write into a scratch folder first so a failure leaves no half-written output.
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".railbridge-", dir=outdir.parent))
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # zarr v3 consolidated-metadata note
-            ds.to_zarr(tmp / "results.zarr", mode="w")
-        (tmp / "config.toml").write_text(tomli_w.dumps(resolved))
-        (tmp / "summary.json").write_text(json.dumps(info, indent=2))
-        rows = statistics_table(ds)
-        with open(tmp / "statistics.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        plot_spectra(ds, tmp / "spectra")
-        if ds.sizes["profile"]:
-            plot_amplification(ds, tmp / "amplification")
-        _example_profiles(resolved, tmp / "profiles", plot_profiles)
-        outdir.mkdir(parents=True, exist_ok=True)
-        for item in tmp.iterdir():
-            target = outdir / item.name
-            if target.is_dir():
-                shutil.rmtree(target)
-            elif target.exists():
-                target.unlink()
-            item.replace(target)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    _print_summary(ds, info)
-    console.print(f"wrote {outdir}/: results.zarr, summary.json, statistics.csv, config.toml, "
-                  f"spectra.png, amplification.png, profiles.png (and .pdf)")
-
-
-def _example_profiles(resolved: dict, path: Path, plot) -> None:
-    from .irregularity import german_spectrum, harmonic_profiles
-
-    x = np.arange(0.0, 50.0, 0.05)
-    seed = int(resolved["analysis"]["seed"])
-    curves = {f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
-              for a in (0.0, 0.5, 1.0)}
-    plot(x, curves, path)
+def _fmt(value, spec: str = ".3f", suffix: str = "") -> str:
+    return "not estimable" if value is None else f"{value:{spec}}{suffix}"
 
 
 def _print_summary(ds, info: dict | None = None) -> None:
@@ -199,30 +197,44 @@ def _print_summary(ds, info: dict | None = None) -> None:
         ref = ds[f"reference_peak_{q}"]
         mean = ds[f"mean_{q}"] if has else ref
         k = int(np.argmax(mean.values))
-        q95 = ds[f"q95_{q}"].values[k] * scale if has else float("nan")
+        q95 = ds[f"q95_{q}"].values[k] * scale if has else None
         table.add_row(f"{q} [{unit}]", f"{float(ref.max()) * scale:.4g}",
-                      f"{float(mean[k]) * scale:.4g}", f"{q95:.4g}", f"{float(ds.speed[k]):g}")
+                      f"{float(mean[k]) * scale:.4g}", _fmt(q95, ".4g"), f"{float(ds.speed[k]):g}")
     console.print(table)
     if not info or not has:
         return
+    why = info.get("not_estimable", {})
     t2 = Table(title="amplification factors (maximum over speeds)")
     t2.add_column("quantity", no_wrap=True, min_width=12)
     for col in ("max mean χ", "max std χ", "χ_SLS", "χ_EC = 1 + φ", "1 + φ/2"):
         t2.add_column(col)
     for q in ("deflection", "acceleration"):
-        t2.add_row(q, f"{info[f'max_mean_amplification_{q}']:.3f} "
+        at = info.get(f"chi_sls_{q}_speed")
+        t2.add_row(q, f"{_fmt(info[f'max_mean_amplification_{q}'])} "
                       f"@ {info[f'max_mean_amplification_{q}_speed']:g} m/s",
-                   f"{info[f'max_std_amplification_{q}']:.3f}",
-                   f"{info[f'chi_sls_{q}']:.3f} @ {info[f'chi_sls_{q}_speed']:g} m/s",
+                   _fmt(info[f"max_std_amplification_{q}"]),
+                   _fmt(info[f"chi_sls_{q}"]) + (f" @ {at:g} m/s" if at is not None else ""),
                    f"{info['chi_ec']:.3f}", f"{info['chi_ec_careful_maintenance']:.3f}")
     console.print(t2)
-    req = ", ".join(f"{k}: {v}" for k, v in info.get("required_profiles", {}).items())
+    for key in ("chi_sls_deflection", "chi_sls_acceleration"):
+        if key in why:
+            console.print(f"{key}: not estimable ({why[key]})")
+    req = info.get("required_profiles", {})
     if req:
-        console.print(f"required profiles (bootstrap, s_r below): {req}")
+        parts = ", ".join(f"{k}: {_fmt(v, 'g')}" for k, v in req.items())
+        console.print(f"required profiles (s_r below: {parts}); {info['required_profiles_definition']}")
+        reasons = {why[f"required_profiles.{k}"] for k in req if f"required_profiles.{k}" in why}
+        for r in reasons:
+            console.print(f"required profiles not estimable: {r}")
     if "peak_acceleration_limit_exceeded" in info:
-        flag = "EXCEEDED" if info["peak_acceleration_limit_exceeded"] else "met"
-        console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: {flag} "
-                      f"(design value max {info['design_acceleration_max']:.3g} m/s²)")
+        exceeded = info["peak_acceleration_limit_exceeded"]
+        if exceeded is None:
+            console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: not "
+                          f"assessed ({why.get('peak_acceleration_limit_exceeded', 'not estimable')})")
+        else:
+            flag = "EXCEEDED" if exceeded else "met"
+            console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: "
+                          f"{flag} (design value max {info['design_acceleration_max']:.3g} m/s²)")
 
 
 def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str):
@@ -256,44 +268,80 @@ def _read_results(path: Path):
 def bootstrap(
     results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
     speed: Annotated[float | None, typer.Option(help="Speed [m/s] for the figures "
-                                                "(default: where the mean peak acceleration "
-                                                "is largest).")] = None,
+                                                "(default: where the mean peak is largest).")
+                     ] = None,
     quantity: Annotated[str, typer.Option(help="deflection or acceleration.")] = "acceleration",
-    resamples: Annotated[int, typer.Option(min=10, help="K resamples per size.")] = 5000,
-    seed: Annotated[int, typer.Option(min=0)] = 0,
+    resamples: Annotated[int | None, typer.Option(min=10, max=100_000, help="K resamples per "
+                                                  "size (default: the run's).")] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="Root seed (default: the run's).")
+                    ] = None,
     outdir: Annotated[Path | None, typer.Option("-o", "--outdir",
                                                 help="Folder for figures and CSV "
                                                 "(default: RESULTS).")] = None,
 ) -> None:
-    """The modified bootstrap study (paper §3.2) on stored results: required profiles per speed."""
-    import csv
+    """The modified bootstrap study (paper §3.2) on stored results: required profiles per speed.
 
+    With the run's seed and resamples (the defaults) the required profiles are the same
+    numbers as in the run's summary.json and results.zarr.
+    """
+    from .outputs import run_id_of
     from .plots import plot_bootstrap_histograms, plot_convergence
-    from .statistics import SLOPE_LIMITS, convergence
+    from .statistics import (
+        MIN_BOOTSTRAP_PROFILES,
+        REQUIRED_PROFILES_DEFINITION,
+        SLOPE_LIMITS,
+        convergence,
+        json_ready,
+        not_estimable_reason,
+    )
     from .statistics import bootstrap as run_bootstrap
 
     if quantity not in ("deflection", "acceleration"):
         _fail(f"--quantity: must be 'deflection' or 'acceleration', got {quantity!r}")
-    ds, out = _open_results(results, outdir, 4, "the bootstrap")
+    ds, out = _open_results(results, outdir, MIN_BOOTSTRAP_PROFILES, "the bootstrap")
+    resamples = resamples or int(ds.attrs.get("resamples", 5000))
+    seed = int(ds.attrs.get("seed", 0)) if seed is None else seed
     peaks = ds[f"peak_{quantity}"]
+    if speed is not None and not (float(ds.speed.min()) - 1e-9 <= speed <= float(ds.speed.max()) + 1e-9):
+        _fail(f"--speed: {speed:g} m/s is outside the results' speeds "
+              f"{float(ds.speed.min()):g}-{float(ds.speed.max()):g} m/s")
+    meta = {"run_id": run_id_of(ds), "quantity": quantity, "resamples": resamples, "seed": seed,
+            "definition": REQUIRED_PROFILES_DEFINITION.replace(
+                "over peak deflection and peak acceleration", f"for peak {quantity}")}
+    reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
+    if reason is not None:
+        meta.update(required_profiles=None, not_estimable=reason)
+        (out / f"bootstrap_{quantity}.json").write_text(json.dumps(meta, indent=2))
+        console.print(f"required profiles for peak {quantity}: not estimable ({reason})")
+        console.print(f"wrote {out}/bootstrap_{quantity}.json")
+        return
     bs = run_bootstrap(peaks, resamples=resamples, seed=seed)
     cv = convergence(bs)
-    table = Table(title=f"required profiles for peak {quantity} (max over speeds)")
+    table = Table(title=f"required profiles for peak {quantity} (max over speeds; K = "
+                        f"{resamples}, seed {seed})")
     table.add_column("s_r below")
     table.add_column("mean")
     table.add_column("std")
+    table.add_column("required (larger)")
+    required = {}
     for lim in SLOPE_LIMITS:
-        table.add_row(f"{100 * lim:g} %", str(int(cv.required_means.sel(slope_limit=lim).max())),
-                      str(int(cv.required_stds.sel(slope_limit=lim).max())))
+        m, sd = (cv[name].sel(slope_limit=lim).values for name in ("required_means", "required_stds"))
+        worst = [float(np.nanmax(x)) if np.isfinite(x).any() else None for x in (m, sd)]
+        both = None if None in worst else max(worst)
+        required[f"{100 * lim:g}%"] = both
+        table.add_row(f"{100 * lim:g} %", *(_fmt(w, "g") for w in (*worst, both)))
     console.print(table)
+    meta["required_profiles"] = required
+    (out / f"bootstrap_{quantity}.json").write_text(json.dumps(json_ready(meta), indent=2,
+                                                               allow_nan=False))
     with open(out / f"bootstrap_{quantity}.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["speed", "a", "b", "c"] + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
                    + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS])
         for k, v in enumerate(ds.speed.values):
-            w.writerow([float(v)] + [float(cv[f"{c}_means"][k]) for c in "abc"]
-                       + [int(x) for x in cv.required_means[k].values]
-                       + [int(x) for x in cv.required_stds[k].values])
+            w.writerow([float(v)] + [_cell(cv[f"{c}_means"][k]) for c in "abc"]
+                       + [_cell(x, "d") for x in cv.required_means[k].values]
+                       + [_cell(x, "d") for x in cv.required_stds[k].values])
     v = float(speed) if speed is not None else float(
         ds.speed[int(np.argmax(peaks.mean("profile").values))])
     vv = float(ds.speed.sel(speed=v, method="nearest"))
@@ -308,13 +356,24 @@ def bootstrap(
     cvv = convergence(bs.sel(speed=[vv]) * scale).isel(speed=0)
     plot_convergence(bsv, cvv, out / f"bootstrap_convergence_{quantity}", unit,
                      f"peak {quantity} at v = {vv:g} m/s")
-    ci = float(cv.confidence_means.sel(speed=vv).sel(
-        size=int(cv.required_means.sel(speed=vv, slope_limit=0.01)), method="nearest"))
     a, b, c = (float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc")
-    console.print(f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %) "
-                  f"{int(cv.required_means.sel(speed=vv, slope_limit=0.01))}; 95 % bounds "
-                  f"±{ci:.2f} % of the mean")
-    console.print(f"wrote {out}/bootstrap_{quantity}.csv and figures")
+    req1 = float(cv.required_means.sel(speed=vv, slope_limit=0.01))
+    if math.isfinite(req1):
+        ci = float(cv.confidence_means.sel(speed=vv).sel(size=int(req1), method="nearest"))
+        console.print(f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %, "
+                      f"mean) {int(req1)}; 95 % bounds ±{ci:.2f} % of the mean")
+    else:
+        console.print(f"v = {vv:g} m/s: required (1 %, mean) not estimable (no spread at this "
+                      f"speed or the fit is not determined)")
+    console.print(f"wrote {out}/bootstrap_{quantity}.csv, bootstrap_{quantity}.json and figures")
+
+
+def _cell(x, kind: str = "g") -> str:
+    """A CSV cell: empty for a value that is not estimable (NaN)."""
+    x = float(x)
+    if not math.isfinite(x):
+        return ""
+    return str(int(x)) if kind == "d" else repr(x)
 
 
 @app.command()
@@ -326,10 +385,15 @@ def fit(
     outdir: Annotated[Path | None, typer.Option("-o", "--outdir")] = None,
 ) -> None:
     """Normal, log-normal and GEV fits of the peaks per speed, chi-square test (paper §3.4)."""
+    from .outputs import run_id_of
     from .plots import plot_fit_histograms
-    from .statistics import fit_distributions
+    from .statistics import fit_distributions, json_ready, not_estimable_reason
 
     ds, out = _open_results(results, outdir, 8, "fitting")
+    lo, hi = float(ds.speed.min()), float(ds.speed.max())
+    for v in speeds or []:
+        if not lo - 1e-9 <= v <= hi + 1e-9:
+            _fail(f"--speed: {v:g} m/s is outside the results' speeds {lo:g}-{hi:g} m/s")
     fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
     table = Table(title=f"chi-square goodness of fit at {100 * significance:g} % "
                         f"({fits['deflection'].attrs['bins']} bins)")
@@ -340,11 +404,16 @@ def fit(
         for d in f.distribution.values:
             acc = 100 * float(f.acceptance_rate.sel(distribution=d))
             pm = 100 * float(f.mean_p_value.sel(distribution=d))
-            table.add_row(q, str(d), f"{acc:.1f}", f"{pm:.1f}")
+            why = not_estimable_reason(ds[f"peak_{q}"], 8) if not math.isfinite(acc) else None
+            table.add_row(q, str(d), _fmt(acc if math.isfinite(acc) else None, ".1f"),
+                          _fmt(pm if math.isfinite(pm) else None, ".1f"))
             rows.append({"peak": q, "distribution": str(d), "acceptance_rate": acc / 100,
-                         "mean_p_value": pm / 100})
+                         "mean_p_value": pm / 100,
+                         **({"not_estimable": why or "no spread at any speed"}
+                            if not math.isfinite(acc) else {})})
     console.print(table)
-    (out / "fits.json").write_text(json.dumps(rows, indent=2))
+    doc = {"run_id": run_id_of(ds), "significance": significance, "fits": rows}
+    (out / "fits.json").write_text(json.dumps(json_ready(doc), indent=2, allow_nan=False))
     chosen = speeds or [float(ds.speed[len(ds.speed) // 3]), float(ds.speed[2 * len(ds.speed) // 3])]
     for q in ("deflection", "acceleration"):
         plot_fit_histograms(ds, fits, chosen, out / f"fit_histograms_{q}", q)
@@ -387,12 +456,12 @@ def eurocode(
 def profiles(
     quality: Annotated[float, typer.Option(help="Rail quality a: 0 good ... 1 poor "
                                            "(German PSD); FRA class 1-6 with --psd fra.")] = 1.0,
-    count: Annotated[int, typer.Option(min=1, help="Number of profiles.")] = 3,
-    length: Annotated[float, typer.Option(min=0.0, help="Track length [m].")] = 100.0,
+    count: Annotated[int, typer.Option(min=1, max=1_000_000, help="Number of profiles.")] = 3,
+    length: Annotated[float, typer.Option(min=0.0, max=1e6, help="Track length [m].")] = 100.0,
     seed: Annotated[int, typer.Option(min=0, help="Root seed.")] = 2019,
     step: Annotated[float, typer.Option(min=1e-4, help="Sampling step [m].")] = 0.05,
     psd: Annotated[str, typer.Option(help="german or fra.")] = "german",
-    harmonics: Annotated[int, typer.Option(min=1)] = 1000,
+    harmonics: Annotated[int, typer.Option(min=1, max=100000)] = 1000,
     output: Annotated[Path, typer.Option("-o", "--output", help="CSV file to write.")] = Path(
         "profiles.csv"),
 ) -> None:
@@ -410,9 +479,16 @@ def profiles(
             spec = fra_spectrum(int(quality))
         else:
             raise InputError(f"--psd: must be 'german' or 'fra', got {psd!r}")
+        from .simulate import available_memory
+
+        n_x = length / step + 1
+        need = 8.0 * count * (2 * harmonics + 3 * n_x)  # phases; samples, CSV text
+        if not need <= 0.8 * available_memory():
+            raise InputError(f"{count} profiles x {n_x:.3g} samples x {harmonics} harmonics need "
+                             f"about {need / 2**30:.3g} GiB, more than this machine has "
+                             f"available", "--count")
     except InputError as exc:
         _fail(str(exc))
-        return
     prof = harmonic_profiles(spec, count, harmonics, seed)
     x = np.arange(0.0, length + step / 2, step)
     r = prof.evaluate(x)
@@ -568,8 +644,8 @@ def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
     try:
         st = study_status(store)
     except (ValueError, KeyError, OSError) as exc:
-        _fail(f"{store}: not a railbridge study store ({exc})")
-        return
+        msg = str(exc).splitlines()[0]
+        _fail(msg if msg.startswith(str(store)) else f"{store}: {msg}")
     state = "complete" if st["complete"] else "incomplete"
     console.print(f"{store}: {st['done']} done, {st['remaining']} remaining, "
                   f"{st['failed']} failed of {st['total']} systems ({state})")
@@ -612,13 +688,13 @@ def study_figures_cmd(
                                                 "(default: STORE_figures).")] = None,
 ) -> None:
     """Draw the paper's study figures (Figs. 8-18) from a store."""
-    import xarray as xr
-
     from .plots import study_figures
+    from .study import check_store
 
-    if not store.exists():
-        _fail(f"{store}: no such store")
-    ds = xr.open_zarr(store, consolidated=False).load()
+    try:
+        ds = check_store(store, load=True)
+    except (ValueError, OSError) as exc:
+        _fail(str(exc).splitlines()[0])
     if not int(ds["done"].sum()):
         _fail(f"{store}: no system is done yet")
     out = outdir or store.with_name(store.name.removesuffix(".zarr") + "_figures")
@@ -629,25 +705,30 @@ def study_figures_cmd(
 @app.command()
 def check(config: Annotated[Path | None, typer.Argument(help="Run configuration TOML.")] = None
           ) -> None:
-    """Validate a run configuration without running it (exit 2 and one line if it is bad)."""
-    import warnings as _w
+    """Validate a run configuration without running it (exit 2 and one line if it is bad).
 
-    from .config import build_run, load_config
+    Checks everything ``run`` checks before its first time step, including the memory
+    and time the run needs, and prints the warnings ``run`` would print.
+    """
+    from .config import build_run, load_config, run_cost
     from .irregularity import Spectrum
-    from .simulate import time_steps
+    from .simulate import plausibility, time_steps
 
-    try:
-        cfg = load_config(config)
-        bridge, train, profiles, speeds, kw = build_run(cfg)
-        with _w.catch_warnings(record=True) as caught:
-            _w.simplefilter("always")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            cfg = load_config(config)
+            bridge, train, profiles, speeds, kw = build_run(cfg)
+            cost = run_cost(cfg, bridge, train, speeds)
             time_steps(bridge, train, speeds, None if isinstance(profiles, Spectrum) else profiles,
                        kw["time_step"], kw["steps_per_period"], kw["integrator"], kw["model"])
-    except InputError as exc:
-        _fail(str(exc.located(config)))
-    for w in caught:
-        console.print(f"warning: {escape(str(w.message))}", highlight=False)
-    console.print(f"{config or 'default configuration'}: ok")
+            for note in plausibility(bridge, train, speeds):
+                warnings.warn(note, UserWarning, stacklevel=1)
+        except InputError as exc:
+            _fail(str(exc.located(config)))
+    for note in _warn_lines(caught):
+        console.print(f"warning: {escape(note)}", highlight=False)
+    console.print(f"{config or 'default configuration'}: ok (estimated {_estimate_text(cost)})")
 
 
 @app.command()
@@ -656,30 +737,74 @@ def version() -> None:
     console.print(__version__)
 
 
-def main() -> None:
-    """Entry point: bad input exits with status 2 and a one-line message, never a traceback."""
-    try:
-        from typer._click import exceptions as cexc  # typer >= 0.20 vendors click
-    except ImportError:  # pragma: no cover
-        from click import exceptions as cexc
+def _click_kind(exc: BaseException) -> str | None:
+    """``"usage"``, ``"abort"`` or ``"click"`` for click's exceptions, None otherwise.
 
+    Matched by class name along the MRO, so it holds whether typer vendors click
+    (typer >= 0.20) or uses the click package, without importing either's private module.
+    """
+    names = {c.__name__ for c in type(exc).__mro__}
+    if "UsageError" in names:
+        return "usage"
+    if "Abort" in names:
+        return "abort"
+    if "ClickException" in names:
+        return "click"
+    return None
+
+
+def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    # SystemExit unwinds through every ``finally``: scratch folders and locks are removed.
+    raise SystemExit(143)
+
+
+def main() -> None:
+    """Entry point: bad input exits with status 2 and a one-line message, never a traceback.
+
+    An unexpected error (a bug) prints one line naming a file with the traceback and
+    exits with status 1; SIGTERM and Ctrl-C clean up and exit with 143 and 130.
+    """
+    import signal
+
+    signal.signal(signal.SIGTERM, _sigterm)
     try:
         code = app(standalone_mode=False)
-    except cexc.UsageError as exc:
-        hint = f"{exc.ctx.command_path}: " if getattr(exc, "ctx", None) is not None else ""
-        if type(exc).__name__ == "NoArgsIsHelpError" or not exc.format_message().strip():
-            typer.echo(exc.format_message())  # no arguments: show the help
-            sys.exit(0)
-        msg = " ".join(f"{hint}{exc.format_message()}".split())
-        err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
-        sys.exit(2)
-    except cexc.Abort:
-        err_console.print("aborted")
-        sys.exit(130)
     except InputError as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False,
                           soft_wrap=True)
         sys.exit(2)
+    except KeyboardInterrupt:
+        err_console.print("aborted")
+        sys.exit(130)
+    except Exception as exc:  # noqa: BLE001 - the last line of defence of the command line
+        kind = _click_kind(exc)
+        if kind == "usage":
+            ctx = getattr(exc, "ctx", None)
+            hint = f"{ctx.command_path}: " if ctx is not None else ""
+            if type(exc).__name__ == "NoArgsIsHelpError" or not exc.format_message().strip():
+                typer.echo(exc.format_message())  # no arguments: show the help
+                sys.exit(0)
+            msg = " ".join(f"{hint}{exc.format_message()}".split())
+            err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+            sys.exit(2)
+        if kind == "abort":
+            err_console.print("aborted")
+            sys.exit(130)
+        if kind == "click":
+            err_console.print(f"[bold red]error:[/] {escape(exc.format_message())}",
+                              highlight=False, soft_wrap=True)
+            sys.exit(getattr(exc, "exit_code", 1) or 1)
+        import traceback
+
+        fd, log = tempfile.mkstemp(prefix="railbridge-error-", suffix=".txt")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"railbridge {__version__}: {' '.join(sys.argv)}\n")
+            traceback.print_exc(file=fh)
+        first = (str(exc).splitlines() or [""])[0]
+        err_console.print(f"[bold red]internal error:[/] {escape(type(exc).__name__)}: "
+                          f"{escape(first)} (a bug; the traceback is in {log}; please report it)",
+                          highlight=False, soft_wrap=True)
+        sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 
 

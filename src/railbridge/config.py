@@ -6,7 +6,7 @@ configuration is the paper's case study (§3.1) with 150 profiles.
 
 from __future__ import annotations
 
-import tomllib
+import warnings
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import InputError, format_validation_error, model_keys
 from .system import DEFAULT_INTEGRATOR
+from .tomlfile import read_toml
 
 __all__ = ["RunConfig", "load_config", "config_from_dict"]
 
@@ -26,15 +27,57 @@ Frequency = Annotated[float, Field(gt=0.0, le=200.0, allow_inf_nan=False)]  # Hz
 Wavelength = Annotated[float, Field(ge=0.01, le=10000.0, allow_inf_nan=False)]  # m
 
 
-def _speed_triple(v: Any) -> Any:
-    """A list of three numbers is ``[start, stop, step]``; anything else is a speed list."""
-    if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
-        return tuple(v)
+class ConfigWarning(UserWarning):
+    """A configuration value that was accepted but changed or looks implausible."""
+
+
+def _speed_list(v: Any) -> Any:
+    """A speed list is always those speeds: sorted and without duplicates (with a warning).
+
+    A list of three numbers used to mean ``[start, stop, step]``; a range is now only
+    the table ``{start, stop, step}``, so a list can never be misread.
+    """
+    if isinstance(v, list) and v and all(isinstance(x, int | float) and not isinstance(x, bool)
+                                         for x in v):
+        clean = sorted({float(x) for x in v})
+        if clean != [float(x) for x in v]:
+            hint = ""
+            if len(v) == 3 and v[2] < v[0] < v[1]:
+                hint = (f"; for a range write speeds = {{start = {v[0]:g}, stop = {v[1]:g}, "
+                        f"step = {v[2]:g}}}")
+            warnings.warn(f"analysis.speeds: the list {v} was sorted and duplicates dropped: "
+                          f"{clean} [m/s]{hint}", ConfigWarning, stacklevel=2)
+        return clean
     return v
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class SpeedRange(_Strict):
+    """``speeds = {start, stop, step}``: an inclusive range [m/s]."""
+
+    start: Speed
+    stop: Speed
+    step: Pos
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SpeedRange:
+        if self.stop < self.start:
+            raise ValueError("stop must be >= start [m/s]")
+        n = int(round((self.stop - self.start) / self.step)) + 1
+        if n > 10000:
+            raise ValueError(f"{n} speeds from {{start = {self.start:g}, stop = {self.stop:g}, "
+                             f"step = {self.step:g}}}; at most 10000 [m/s]")
+        return self
+
+    def values(self) -> list[float]:
+        """The speeds [m/s], ``stop`` included when it is on the grid."""
+        n = int(round((self.stop - self.start) / self.step)) + 1
+        # 12 significant digits drop the float noise of start + k step (10 + 0.1 k ...).
+        return [float(f"{self.start + k * self.step:.12g}") for k in range(n)
+                if self.start + k * self.step <= self.stop + 1e-9 * max(1.0, abs(self.stop))]
 
 
 class BridgeConfig(_Strict):
@@ -93,7 +136,8 @@ class IrregularityConfig(_Strict):
 class AnalysisConfig(_Strict):
     """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
 
-    speeds: tuple[Speed, Speed, Pos] | Annotated[list[Speed], Field(min_length=1)] = (10.0, 90.0, 1.0)
+    speeds: SpeedRange | Annotated[list[Speed], Field(min_length=1)] = SpeedRange(
+        start=10.0, stop=90.0, step=1.0)
     profiles: Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"] = 150
     max_profiles: Annotated[int, Field(ge=4, le=1_000_000)] = 1000
     batch_profiles: Annotated[int, Field(ge=4, le=100_000)] = 50
@@ -104,35 +148,23 @@ class AnalysisConfig(_Strict):
     integrator: Literal["newmark", "exact-modal"] = DEFAULT_INTEGRATOR
     approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False)] = 10.0
     free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False)] = 1.0
-    points: Annotated[int, Field(ge=2, le=10001)] = 61
+    points: Annotated[int, Field(ge=3, le=10001)] = 61
 
     @field_validator("speeds", mode="before")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
-        return _speed_triple(v)
+        return _speed_list(v)
 
     def speed_values(self) -> list[float]:
-        """The speeds [m/s]: ``[start, stop, step]`` inclusive of stop."""
-        s = self.speeds
-        if isinstance(s, tuple):
-            start, stop, step = s
-            if stop < start:
-                raise InputError("analysis.speeds: stop must be >= start [m/s]")
-            n = int(round((stop - start) / step)) + 1
-            if n > 10000:
-                raise InputError(f"analysis.speeds: {n} speeds from [start, stop, step] = {list(s)}; "
-                                 "at most 10000 [m/s]")
-            # 12 significant digits drop the float noise of start + k step (10 + 0.1 k ...).
-            return [float(f"{start + k * step:.12g}") for k in range(n)
-                    if start + k * step <= stop + 1e-9 * max(1.0, abs(stop))]
-        return list(s)
+        """The speeds [m/s]."""
+        return self.speeds.values() if isinstance(self.speeds, SpeedRange) else list(self.speeds)
 
 
 class StatisticsConfig(_Strict):
     """``[statistics]``: exceedance probability, bootstrap resamples, deck limit [m/s^2]."""
 
     pf: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
-    resamples: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
+    resamples: Annotated[int, Field(ge=10, le=100_000)] = 5000
     acceleration_limit: Pos = 3.5
     significance: Annotated[float, Field(gt=0, lt=1)] = 0.05
 
@@ -186,19 +218,11 @@ def load_config(path: str | Path | None) -> RunConfig:
     if path is None:
         return RunConfig()
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError("config file not found", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"malformed TOML: {exc}", path) from None
+    data = read_toml(path, "config file")
     cfg = config_from_dict(data, str(path))
-    base = path.parent
-    # Relative file names are relative to the config file.
+    base = path.resolve().parent
+    # Relative file names are relative to the config file; they are stored absolute, so
+    # the config.toml a run writes reproduces it from any working directory.
     updates = {}
     if cfg.train.file is not None and not Path(cfg.train.file).is_absolute():
         updates["train"] = cfg.train.model_copy(update={"file": str(base / cfg.train.file)})
@@ -226,6 +250,7 @@ def build_run(cfg: RunConfig):
     train = load_train(cfg.train.file) if cfg.train.file else get_train(cfg.train.name or "railjet")
     irr, an = cfg.irregularity, cfg.analysis
     speeds = an.speed_values()
+    run_cost(cfg, bridge, train, speeds)  # refuse what cannot fit before allocating anything
     if irr.profile_file is not None:
         profiles = read_profile_csv(irr.profile_file, irr.interpolation)
         lo, hi = float(profiles.x[0]), float(profiles.x[-1])
@@ -252,6 +277,68 @@ def build_run(cfg: RunConfig):
         if resolved["irregularity"]["amplitude"] != 1.0:
             profiles = profiles.scaled(resolved["irregularity"]["amplitude"])
     return bridge, train, profiles, speeds, _kwargs(cfg)
+
+
+#: Above these a run is refused: it cannot fit in memory, or one analysis would take
+#: more time steps than any train passage needs (10^9 steps of 0.1 ms is a day of travel).
+MEMORY_FRACTION_LIMIT = 0.8
+MAX_STEPS_PER_ANALYSIS = 1e9
+#: Above these a run warns before it starts.
+MEMORY_FRACTION_WARN = 0.25
+SECONDS_WARN = 3600.0
+
+
+def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int | None = None
+             ) -> dict:
+    """Memory and time the run of ``cfg`` needs (:func:`railbridge.simulate.estimate_cost`).
+
+    Raises InputError, saying how big the run is, when it cannot fit in the memory this
+    machine has available or an analysis would exceed ``MAX_STEPS_PER_ANALYSIS``; warns
+    (ConfigWarning) above ``MEMORY_FRACTION_WARN`` of that memory or ``SECONDS_WARN``.
+    The returned dict adds ``available_bytes``.
+    """
+    from .simulate import available_memory, estimate_cost
+
+    if bridge is None or train is None or speeds is None:
+        from .bridge import Bridge
+        from .trains import get_train, load_train
+
+        b = cfg.bridge
+        bridge = Bridge(b.span, b.mass, b.frequency, b.damping, b.modes)
+        train = load_train(cfg.train.file) if cfg.train.file else get_train(cfg.train.name or "railjet")
+        speeds = cfg.analysis.speed_values()
+    irr, an = cfg.irregularity, cfg.analysis
+    random = irr.psd != "none" and an.profiles != 0 and irr.profile_file is None
+    n_prof = (an.max_profiles if an.profiles == "auto" else int(an.profiles)) if random else 0
+    wl = cfg.resolved()["irregularity"]["wavelengths"]
+    lam = float(wl[0]) if random else (0.02 if irr.profile_file is not None else 0.0)
+    cost = estimate_cost(bridge, train, speeds, n_prof, harmonics=irr.harmonics if random else 0,
+                         shortest_wavelength=lam, time_step=an.time_step,
+                         steps_per_period=an.steps_per_period, integrator=an.integrator,
+                         model=cfg.train.model, approach=an.approach,
+                         free_vibration=an.free_vibration, workers=workers)
+    # The bootstrap holds K resample counts over N0 profiles (float64) a few times over.
+    cost["memory_bytes"] = max(cost["memory_bytes"], 24.0 * cfg.statistics.resamples * n_prof)
+    avail = available_memory()
+    cost["available_bytes"] = avail
+    gib = cost["memory_bytes"] / 2**30
+    size = (f"{len(speeds)} speeds x {n_prof} profiles + reference, {cost['time_steps']:.3g} time "
+            f"steps, about {gib:.3g} GiB")
+    per_analysis = cost["time_steps"] / len(speeds)
+    if not per_analysis <= MAX_STEPS_PER_ANALYSIS:
+        raise InputError(f"analysis.time_step: {per_analysis:.3g} time steps per speed "
+                         f"(at most {MAX_STEPS_PER_ANALYSIS:.0e}); use time_step = 'auto'")
+    if not cost["memory_bytes"] <= MEMORY_FRACTION_LIMIT * avail:
+        raise InputError(f"analysis.profiles: the run needs {size} of memory but this machine "
+                         f"has {avail / 2**30:.3g} GiB available; use fewer profiles, "
+                         f"harmonics or speeds")
+    if cost["memory_bytes"] > MEMORY_FRACTION_WARN * avail:
+        warnings.warn(f"the run needs about {gib:.3g} GiB of the {avail / 2**30:.3g} GiB "
+                      f"available ({size})", ConfigWarning, stacklevel=2)
+    if cost["seconds"] > SECONDS_WARN:
+        warnings.warn(f"the run is estimated at {cost['seconds'] / 3600:.3g} h on this machine "
+                      f"({size})", ConfigWarning, stacklevel=2)
+    return cost
 
 
 def _kwargs(cfg: RunConfig) -> dict:
@@ -295,7 +382,7 @@ class GridConfig(_Strict):
 class StudyAnalysisConfig(_Strict):
     """``[analysis]`` of a study."""
 
-    speeds: tuple[Speed, Speed, Pos] | Annotated[list[Speed], Field(min_length=1)] | None = None
+    speeds: SpeedRange | Annotated[list[Speed], Field(min_length=1)] | None = None
     profiles: Annotated[int, Field(ge=2, le=1_000_000)] | None = None
     seed: Annotated[int, Field(ge=0)] | None = None
     modes: Annotated[int, Field(ge=1, le=50)] | None = None
@@ -303,12 +390,12 @@ class StudyAnalysisConfig(_Strict):
     integrator: Literal["newmark", "exact-modal"] | None = None
     approach: NonNeg | None = None
     free_vibration: NonNeg | None = None
-    points: Annotated[int, Field(ge=2, le=10001)] | None = None
+    points: Annotated[int, Field(ge=3, le=10001)] | None = None
 
     @field_validator("speeds", mode="before")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
-        return _speed_triple(v)
+        return _speed_list(v)
 
 
 class StudyConfig(_Strict):
@@ -405,10 +492,7 @@ def load_study(name_or_path: str | Path):
     path = Path(text)
     if not path.is_file():
         raise InputError(f"{text}: neither a study preset ({', '.join(PRESETS)}) nor a file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"malformed TOML: {exc}", path) from None
+    data = read_toml(path, "study file")
     try:
         cfg = StudyConfig.model_validate(data)
     except ValidationError as exc:

@@ -68,6 +68,10 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = ()) -> str:
     ``known_keys`` feeds the "did you mean" suggestion for unknown keys.
     """
     errors = exc.errors()  # type: ignore[attr-defined]
+    # A union (a speed list or a {start, stop, step} table) reports one error per member;
+    # the members whose type does not even match the input explain nothing.
+    wrong_member = {"list_type", "dict_type", "model_type", "model_attributes_type", "tuple_type"}
+    errors = [e for e in errors if e["type"] not in wrong_member] or errors
     # An unknown key usually explains the "missing" errors that come with it.
     err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     # Pydantic puts union members ("tuple[...]", "constrained-int", a union tag) in the
@@ -75,13 +79,13 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = ()) -> str:
     parts = [f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]
              if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)]
     loc = ".".join(parts).replace(".[", "[") or "(top level)"
-    msg = err["msg"]
+    msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)
     elif err["type"] != "missing" and "input" in err and not isinstance(err["input"], dict):
         msg = f"{msg} (got {err['input']!r})"
     named = [p for p in err["loc"] if isinstance(p, str) and p in UNITS]
-    if named and err["type"] != "extra_forbidden":
+    if named and err["type"] != "extra_forbidden" and not msg.endswith(f"[{UNITS[named[-1]]}]"):
         msg = f"{msg} [{UNITS[named[-1]]}]"
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{loc}: {msg}{more}".replace("\n", " ")

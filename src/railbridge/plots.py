@@ -312,6 +312,7 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
             for k, lim in enumerate(ds.slope_limit.values):
                 req = np.maximum(ds[f"required_profiles_mean_{q}"].isel(slope_limit=k),
                                  ds[f"required_profiles_std_{q}"].isel(slope_limit=k))
+                req = req.where(req >= 0)  # -1 not written, -2 not estimable: not numbers
                 ax.plot(ds.speed.values, req.max(("span", "frequency", "mass", "damping",
                                                   "quality")).values, label=f"s_r < {100 * lim:g} %")
             ax.set_xlabel("train speed v [m/s]")

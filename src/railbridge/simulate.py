@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -31,8 +32,8 @@ from .system import (
 )
 from .trains import Train
 
-__all__ = ["simulate", "time_history", "DEFAULT_POINTS", "DEFAULT_APPROACH",
-           "DEFAULT_FREE_VIBRATION"]
+__all__ = ["simulate", "time_history", "estimate_cost", "plausibility", "DEFAULT_POINTS",
+           "DEFAULT_APPROACH", "DEFAULT_FREE_VIBRATION"]
 
 #: Default number of equally spaced evaluation points, support to support (every L/60).
 DEFAULT_POINTS = 61
@@ -136,15 +137,19 @@ def simulate(
     speeds = np.asarray(speeds, float)
     if speeds.ndim != 1 or speeds.size == 0 or np.any(~np.isfinite(speeds)) or np.any(speeds <= 0):
         raise ValueError("speeds must be a non-empty list of positive numbers [m/s]")
-    if points < 2:
-        raise ValueError("points must be at least 2")
+    if points < 3:
+        raise ValueError("points must be at least 3 (two supports and midspan)")
     run_train = train.as_moving_forces() if model == "moving-force" else train
     n_prof = profiles.n_profiles if profiles is not None else 0
     # Moving forces do not see the rail: every profile equals the reference.
     run_profiles = None if model == "moving-force" else profiles
     x_pts = np.linspace(0.0, bridge.span, points)
-    dts, notes = time_steps(bridge, run_train, speeds, run_profiles, time_step, steps_per_period,
+    notes = plausibility(bridge, train, speeds)
+    for note in notes:
+        warnings.warn(note, RailbridgeWarning, stacklevel=2)
+    dts, numerics = time_steps(bridge, run_train, speeds, run_profiles, time_step, steps_per_period,
                             integrator)
+    notes += numerics
     x_min, x_max = track_range(bridge, run_train, approach, float(speeds.max() * dts.max()))
     h = _grid_step(run_profiles)
     batches = _batches(run_profiles, batch)
@@ -171,6 +176,101 @@ def simulate(
     ds.attrs["warnings"] = json.dumps(notes)
     ds.attrs["integrator"] = integrator
     return ds
+
+
+#: Kernel throughput used for time estimates [profile-steps/s per thread]: below the
+#: 3.7-3.9e6 measured on one core of a 2-core AMD EPYC (``benchmarks/bench_kernel.py``),
+#: so estimates err on the long side.
+KERNEL_RATE = 3.0e6
+
+
+def estimate_cost(bridge: Bridge, train: Train, speeds: Sequence[float], n_profiles: int, *,
+                  harmonics: int = 0, shortest_wavelength: float = 0.0,
+                  time_step: float | str = "auto", steps_per_period: int | None = None,
+                  integrator: str = DEFAULT_INTEGRATOR, model: str = "interaction",
+                  approach: float = DEFAULT_APPROACH,
+                  free_vibration: float = DEFAULT_FREE_VIBRATION,
+                  workers: int | None = None) -> dict:
+    """Memory and time a :func:`simulate` call will need, known before it starts.
+
+    Parameters
+    ----------
+    n_profiles : int
+        Random profiles (the perfect-rail reference is added).
+    harmonics : int
+        Harmonics per profile (their phases are held in memory).
+    shortest_wavelength : float
+        Shortest irregularity wavelength [m] (0: perfect rails); sets the wheel-input grid.
+
+    Returns
+    -------
+    dict
+        ``memory_bytes`` (the largest arrays: profile phases, wheel input on its grid,
+        results), ``profile_steps`` (time steps times profiles + reference, an upper
+        bound: the free vibration may end early), ``seconds`` at :data:`KERNEL_RATE` per
+        thread on ``workers`` threads, and ``time_steps``.
+    """
+    speeds = np.asarray(speeds, float)
+    run_train = train.as_moving_forces() if model == "moving-force" else train
+    lam = shortest_wavelength if model != "moving-force" else 0.0
+    cols = (n_profiles if model != "moving-force" else 0) + 1
+    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period, integrator)
+                    if time_step == "auto" else float(time_step) for v in speeds])
+    axles = run_train.axle_positions
+    path = approach + float(axles[-1] - axles[0]) + bridge.span
+    steps = float(np.sum(np.ceil((path / speeds + free_vibration) / dts)))
+    x_min, x_max = track_range(bridge, run_train, approach, float((speeds * dts).max()))
+    grid = (x_max - x_min) / (lam / 64.0) if lam > 0 else (x_max - x_min) / 0.25
+    memory = 8.0 * (2 * n_profiles * harmonics + 3 * grid * cols + 10 * speeds.size * cols)
+    threads = max(1, min(workers or os.cpu_count() or 1, speeds.size))
+    return {"memory_bytes": memory, "profile_steps": steps * cols, "time_steps": steps,
+            # The kernel is memory-bound: two threads give about 1.5x one (threads^0.6).
+            "seconds": steps * cols / (KERNEL_RATE * threads**0.6)}
+
+
+def available_memory() -> float:
+    """Memory the system can still give this process [bytes] (Linux ``MemAvailable``)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
+
+
+def plausibility(bridge: Bridge, train: Train, speeds: Sequence[float]) -> list[str]:
+    """Inputs that are valid but look like a typo (units, a per-length value, a decimal).
+
+    Returns one message per finding (empty if none). The thresholds are wide: they
+    flag what no railway bridge or train has, not what is merely unusual.
+    """
+    from .eurocode import frequency_lower, frequency_upper
+
+    notes = []
+    v_max = float(np.max(speeds))
+    if v_max > 111.2:  # 400 km/h: above every train in service
+        notes.append(f"speeds reach {v_max:g} m/s = {3.6 * v_max:.0f} km/h, faster than any "
+                     f"train in service: speeds are in m/s (were km/h meant?)")
+    per_length = bridge.mass / bridge.span
+    if per_length < 2000.0:  # railway decks weigh 5-50 t/m
+        notes.append(f"bridge mass {bridge.mass:g} kg is only {per_length:.4g} kg/m over "
+                     f"{bridge.span:g} m: mass is the total mass [kg] (was the mass per length "
+                     f"meant? then mass = {bridge.mass * bridge.span:g})")
+    if bridge.damping > 0.10:
+        notes.append(f"damping ratio {bridge.damping:g} is {100 * bridge.damping:g} % of "
+                     f"critical: EN 1991-2 Table 6.6 gives 0.5-4 %; damping is a ratio "
+                     f"(0.01 = 1 %)")
+    if 4.0 <= bridge.span <= 100.0:  # the range of EN 1991-2 Figure 6.10
+        lo, hi = float(frequency_lower(bridge.span)), float(frequency_upper(bridge.span))
+        if not lo <= bridge.frequency <= hi:
+            notes.append(f"first frequency {bridge.frequency:g} Hz is outside the EN 1991-2 "
+                         f"Figure 6.10 band {lo:.3g}-{hi:.3g} Hz for L = {bridge.span:g} m")
+    return notes
 
 
 class RailbridgeWarning(UserWarning):
@@ -217,9 +317,11 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
     if f_bridge < f_rail_max:
         notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz but the irregularity excites up "
                      f"to {f_rail_max:.4g} Hz at {float(speeds.max()):g} m/s: consider more modes")
-    if f_bridge < 30.0:
-        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz, below the 30 Hz that "
-                     f"EN 1991-2 §6.4.6.3.3(3) asks for accelerations: consider more modes")
+    f_code = max(30.0, 1.5 * bridge.frequency, 9.0 * bridge.frequency)  # 30 Hz, 1.5 f1, f3
+    if f_bridge < f_code * (1 - 1e-9):
+        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz, below the {f_code:.4g} Hz "
+                     f"(the greatest of 30 Hz, 1.5 f1 and f3) that EN 1991-2 §6.4.6.3.3(3) asks "
+                     f"for accelerations: consider more modes")
     for note in notes:
         _w.warn(f"{name}: {note}", RailbridgeWarning, stacklevel=3)
     return notes

@@ -17,6 +17,7 @@ References
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -38,12 +39,68 @@ __all__ = [
     "chi_sls_normal",
     "chi_sls_lognormal",
     "design_values",
+    "not_estimable_reason",
+    "json_ready",
+    "range_notes",
     "SLOPE_LIMITS",
+    "MIN_BOOTSTRAP_PROFILES",
 ]
 
 #: The paper's relative-slope criteria.
 SLOPE_LIMITS = (0.005, 0.01, 0.025, 0.05)
 QUANTITIES = (("deflection", "m"), ("acceleration", "m/s^2"))
+#: Fewest profiles N0 for the convergence fit: with fewer, sigma_f = a Nl^b + c is fitted
+#: to a handful of resample sizes (2, 4, ... N0) and its exponent b is not determined.
+MIN_BOOTSTRAP_PROFILES = 20
+#: How the one "required profiles" number of a run is defined (terminal, summary.json,
+#: the results store and ``railbridge bootstrap`` all report this one).
+REQUIRED_PROFILES_DEFINITION = (
+    "largest required resample size Nl over speeds, over mean and std, and over peak "
+    "deflection and peak acceleration, for relative slope s_r below each criterion "
+    "(paper §3.2)")
+
+
+def not_estimable_reason(peaks: xr.DataArray, minimum: int = 2) -> str | None:
+    """Why statistics of ``peaks`` (dimension ``profile``) cannot be estimated, or None.
+
+    ``minimum`` is the fewest profiles the statistic needs (2 for a standard deviation,
+    :data:`MIN_BOOTSTRAP_PROFILES` for the bootstrap convergence fit, 8 for the fits).
+    """
+    n = int(peaks.sizes.get("profile", 0))
+    if n == 0:
+        return "no random profiles (perfect rails only)"
+    if n < minimum:
+        return f"{n} profile(s): needs at least {minimum}"
+    values = peaks.values
+    if not np.isfinite(values).all():
+        return "non-finite peaks"
+    if np.all(np.ptp(values.reshape(-1, n), axis=1) == 0):
+        return ("no spread: every profile gives the same peak (moving forces, amplitude 0 or "
+                "no irregularity reaches the bridge)")
+    return None
+
+
+def json_ready(obj, reasons: dict | None = None, path: str = ""):
+    """``obj`` with every NaN or infinity replaced by None (valid JSON, ``allow_nan=False``).
+
+    When ``reasons`` is given, each replaced value's dotted key is recorded in it (with
+    "not estimable" unless the key already has a reason).
+    """
+    if isinstance(obj, dict):
+        return {k: json_ready(v, reasons, f"{path}.{k}" if path else str(k)) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_ready(v, reasons, f"{path}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, float | np.floating) and not math.isfinite(float(obj)):
+        if reasons is not None:
+            reasons.setdefault(path, "not estimable")
+        return None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
 
 
 def response_statistics(ds: xr.Dataset, quantile: float = 0.95) -> xr.Dataset:
@@ -64,23 +121,34 @@ def response_statistics(ds: xr.Dataset, quantile: float = 0.95) -> xr.Dataset:
         factors' ``mean_amplification_*``, ``std_amplification_*`` and
         ``q95_amplification_*`` [-].
     """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # std of one profile: NaN, reported
+        return _response_statistics(ds, quantile)
+
+
+def _quantile(x: xr.DataArray, level: float) -> xr.DataArray:
+    if x.sizes["profile"] == 0:  # no random profiles: not estimable (NaN), not an error
+        return xr.full_like(x.mean("profile"), np.nan)
+    return x.quantile(level, dim="profile").drop_vars("quantile")
+
+
+def _response_statistics(ds: xr.Dataset, quantile: float) -> xr.Dataset:
     out = {}
     tag = f"q{round(quantile * 100)}"
     for q, unit in QUANTITIES:
         peaks = ds[f"peak_{q}"]
         ref = ds[f"reference_peak_{q}"]
-        ddof = 1 if peaks.sizes["profile"] > 1 else 0
+        # ddof = 1 always: one profile has no standard deviation (NaN, not 0).
+        ddof = 1
         out[f"mean_{q}"] = peaks.mean("profile").assign_attrs(units=unit)
         out[f"std_{q}"] = peaks.std("profile", ddof=ddof).assign_attrs(units=unit)
-        out[f"{tag}_{q}"] = (peaks.quantile(quantile, dim="profile").drop_vars("quantile")
-                             .assign_attrs(units=unit))
+        out[f"{tag}_{q}"] = _quantile(peaks, quantile).assign_attrs(units=unit)
         out[f"reference_{q}"] = ref.assign_attrs(units=unit)
         chi = peaks / ref
         out[f"amplification_{q}"] = chi.assign_attrs(units="1", long_name="peak / reference")
         out[f"mean_amplification_{q}"] = chi.mean("profile").assign_attrs(units="1")
         out[f"std_amplification_{q}"] = chi.std("profile", ddof=ddof).assign_attrs(units="1")
-        out[f"{tag}_amplification_{q}"] = (chi.quantile(quantile, dim="profile")
-                                           .drop_vars("quantile").assign_attrs(units="1"))
+        out[f"{tag}_amplification_{q}"] = _quantile(chi, quantile).assign_attrs(units="1")
     return xr.Dataset(out)
 
 
@@ -174,18 +242,26 @@ def _power_law(n, a, b, c):
 
 
 def fit_convergence(sizes: np.ndarray, sigma: np.ndarray) -> tuple[float, float, float]:
-    """Least-squares fit of ``sigma_f(Nl) = a Nl^b + c`` (scipy ``curve_fit``)."""
+    """Least-squares fit of ``sigma_f(Nl) = a Nl^b + c`` (scipy ``curve_fit``).
+
+    Returns NaNs when the fit is not determined: fewer than four finite points for
+    three parameters, no spread at all (sigma_f = 0: every profile gives the same
+    peak), or a fit that does not converge. No default exponent is substituted.
+    """
     sizes = np.asarray(sizes, float)
     sigma = np.asarray(sigma, float)
     ok = np.isfinite(sigma)
-    if ok.sum() < 3 or np.allclose(sigma[ok], 0):
-        return (0.0, -0.5, 0.0)
+    nan = (math.nan, math.nan, math.nan)
+    if ok.sum() < 4 or not np.any(sigma[ok] > 0):
+        return nan
     s0 = float(sigma[ok][0] * math.sqrt(sizes[ok][0]))
     try:
         popt, _ = scipy.optimize.curve_fit(_power_law, sizes[ok], sigma[ok], p0=(s0, -0.5, 0.0),
                                            maxfev=20000)
     except RuntimeError:
-        return (s0, -0.5, 0.0)
+        return nan
+    if not np.all(np.isfinite(popt)):
+        return nan
     return tuple(float(v) for v in popt)  # type: ignore[return-value]
 
 
@@ -194,13 +270,17 @@ def relative_slope(size: np.ndarray | float, b: float) -> np.ndarray:
     return (np.asarray(size, float) / 5.0) ** (b - 1.0)
 
 
-def required_sample_size(b: float, s_limit: float, step: int = 2) -> int:
+def required_sample_size(b: float, s_limit: float, step: int = 2) -> float:
     """Smallest resample size on the grid 2, 4, 6, ... where ``s_r < s_limit``.
 
     The even grid reproduces the paper's worked example (b = -0.486 gives 112,
     178, 60, 38 for 1 %, 0.5 %, 2.5 %, 5 %); the exact root is
     ``5 s_limit^(1 / (b - 1))``.
+
+    NaN when ``b`` is NaN (the convergence fit was not determined).
     """
+    if math.isnan(b):
+        return math.nan
     if not b < 1:
         return 0
     exact = 5.0 * s_limit ** (1.0 / (b - 1.0))
@@ -402,15 +482,18 @@ def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
             params[i, s, :len(pr)] = pr
             stat[i, s], pval[i, s] = chi_square_test(xs, dist, pr, len(pr) - len(fixed))
     accepted = pval >= alpha
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no speed fitted: NaN, reported
+        rate = np.nanmean(np.where(np.isnan(pval), np.nan, accepted), axis=1)
+        mean_p = np.nanmean(pval, axis=1)
     ds = xr.Dataset(
         {
             "params": (("distribution", "speed", "param"), params),
             "statistic": (("distribution", "speed"), stat),
             "p_value": (("distribution", "speed"), pval),
             "accepted": (("distribution", "speed"), accepted),
-            "acceptance_rate": ("distribution", np.nanmean(np.where(np.isnan(pval), np.nan,
-                                                                    accepted), axis=1)),
-            "mean_p_value": ("distribution", np.nanmean(pval, axis=1)),
+            "acceptance_rate": ("distribution", rate),
+            "mean_p_value": ("distribution", mean_p),
         },
         coords={"distribution": list(distributions), "speed": peaks["speed"].values,
                 "param": ["p0", "p1", "p2"]},
@@ -469,17 +552,31 @@ def analyse(ds: xr.Dataset, pf: float = 1e-3, resamples: int = 5000, seed: int =
     """
     stats = response_statistics(ds)
     out = xr.merge([stats, design_values(stats, pf)])
-    if with_bootstrap and ds.sizes["profile"] >= 4:
+    if with_bootstrap:
         for q, _ in QUANTITIES:
-            bs = bootstrap(ds[f"peak_{q}"], resamples=resamples, seed=seed)
-            cv = convergence(bs, limits)
-            out[f"required_profiles_mean_{q}"] = cv["required_means"]
-            out[f"required_profiles_std_{q}"] = cv["required_stds"]
+            peaks = ds[f"peak_{q}"]
+            reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
+            attrs = {"units": "count", "definition": "smallest even Nl with s_r below the "
+                     "slope limit (paper §3.2)", "resamples": resamples, "seed": seed}
+            if reason is None:
+                cv = convergence(bootstrap(peaks, resamples=resamples, seed=seed), limits)
+                out[f"required_profiles_mean_{q}"] = cv["required_means"].assign_attrs(attrs)
+                out[f"required_profiles_std_{q}"] = cv["required_stds"].assign_attrs(attrs)
+                continue
+            for stat in ("mean", "std"):
+                out[f"required_profiles_{stat}_{q}"] = xr.DataArray(
+                    np.full((peaks.sizes["speed"], len(limits)), np.nan), dims=("speed", "slope_limit"),
+                    coords={"speed": peaks["speed"], "slope_limit": np.asarray(limits, float)},
+                    attrs={**attrs, "not_estimable": reason})
     return out
 
 
 def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -> dict:
     """The headline numbers of a run as a JSON-ready dict (maxima over speed).
+
+    A number that cannot be estimated (one profile, no spread, too few profiles for
+    the bootstrap fit, a zero reference peak) is None, and ``not_estimable`` maps its
+    key to the reason; the dict has no NaN (``json.dumps(..., allow_nan=False)`` works).
 
     ``peak_acceleration_limit_exceeded`` is true when, at some speed, the design
     acceleration ``reference x chi_SLS,acc`` (exceedance probability pf) exceeds
@@ -513,26 +610,81 @@ def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -
     out["chi_ec"] = ec.chi_ec
     out["chi_ec_careful_maintenance"] = ec.chi_ec_careful
     out["eurocode"] = ec.to_dict()
-    req = {}
+    reasons: dict[str, str] = {}
+    for q, _ in QUANTITIES:
+        why = not_estimable_reason(ds[f"peak_{q}"])
+        ref = ds[f"reference_peak_{q}"].values
+        if why is None and not np.all(ref > 0):
+            why = f"the perfect-rail peak {q} is 0 at some speed: no amplification factor"
+        if why is not None:
+            for key in (f"max_std_amplification_{q}", f"chi_sls_{q}"):
+                if key in out and not math.isfinite(out[key]):
+                    reasons[key] = reasons[f"{key}_speed"] = why
+    req: dict[str, float] = {}
+    by_stat: dict[str, dict[str, float]] = {}
     for k, lim in enumerate(ds["slope_limit"].values if "slope_limit" in ds.coords else []):
-        worst = 0
+        label = f"{100 * lim:g}%"
+        values = []
         for q, _ in QUANTITIES:
             for stat in ("mean", "std"):
                 name = f"required_profiles_{stat}_{q}"
                 if name in ds:
-                    worst = max(worst, int(ds[name].isel(slope_limit=k).max()))
-        req[f"{100 * lim:g}%"] = worst
+                    v = ds[name].isel(slope_limit=k).values
+                    worst = float(np.nanmax(v)) if np.isfinite(v).any() else math.nan
+                    by_stat.setdefault(f"{stat}_{q}", {})[label] = worst
+                    values.append(worst)
+                    if not math.isfinite(worst):
+                        reasons[f"required_profiles_by_statistic.{stat}_{q}.{label}"] = (
+                            ds[name].attrs.get("not_estimable", "the convergence fit is not "
+                                               "determined"))
+        finite = [v for v in values if math.isfinite(v)]
+        req[label] = max(finite) if finite and len(finite) == len(values) else math.nan
+        if not math.isfinite(req[label]):
+            reasons[f"required_profiles.{label}"] = next(
+                (r for key, r in reasons.items() if key.endswith(f".{label}")),
+                "the convergence fit is not determined")
     out["required_profiles"] = req
+    out["required_profiles_definition"] = REQUIRED_PROFILES_DEFINITION
+    out["required_profiles_by_statistic"] = by_stat
     if "chi_sls_acceleration" in ds:
         design = ds["reference_acceleration"].values * ds["chi_sls_acceleration"].values
-        over = speeds[design > acceleration_limit]
-        out["design_acceleration_max"] = float(np.nanmax(design))
         out["peak_acceleration_limit"] = acceleration_limit
-        out["peak_acceleration_limit_exceeded"] = bool(over.size)
-        out["limit_exceeded_speeds"] = [float(v) for v in over]
-    out["max_peak_acceleration_any_profile"] = float(ds["peak_acceleration"].max())
+        if np.isfinite(design).all():
+            over = speeds[design > acceleration_limit]
+            out["design_acceleration_max"] = float(np.max(design))
+            out["peak_acceleration_limit_exceeded"] = bool(over.size)
+            out["limit_exceeded_speeds"] = [float(v) for v in over]
+        else:
+            why = reasons.get("chi_sls_acceleration", "chi_SLS of acceleration is not estimable "
+                              "at some speed")
+            out["design_acceleration_max"] = math.nan
+            out["peak_acceleration_limit_exceeded"] = None
+            reasons["design_acceleration_max"] = reasons["peak_acceleration_limit_exceeded"] = why
+    out["max_peak_acceleration_any_profile"] = (float(ds["peak_acceleration"].max())
+                                                 if ds.sizes["profile"] else math.nan)
     out["pf"] = pf
+    out = json_ready(out, reasons)
+    out["not_estimable"] = reasons
     return out
+
+
+def range_notes(ds: xr.Dataset) -> list[str]:
+    """Warnings about the speed range: the governing peak at its last speed.
+
+    A peak response that is largest at the fastest speed run may grow beyond it (the
+    resonance may lie above the range), so the maximum over speeds is then a lower bound.
+    """
+    speeds = ds["speed"].values
+    if speeds.size < 2:
+        return []
+    notes = []
+    for q, _ in QUANTITIES:
+        name = f"mean_{q}" if f"mean_{q}" in ds and ds.sizes["profile"] else f"reference_peak_{q}"
+        vals = ds[name].values
+        if np.isfinite(vals).any() and speeds[int(np.nanargmax(vals))] == speeds.max():
+            notes.append(f"the largest peak {q} is at the last speed, {speeds.max():g} m/s: it may "
+                         f"grow above the speed range (extend the speeds)")
+    return notes
 
 
 def statistics_table(ds: xr.Dataset) -> list[dict]:

@@ -10,10 +10,12 @@ Execution is a Dask distributed cluster (a LocalCluster by default). A task is
 a fixed group of systems; it computes them and writes its own region of the
 store, then sets the systems' ``done`` flags. A region is marked done only
 after its data are written, so a killed run leaves at worst regions without a
-flag, which a resumed run recomputes. Each profile's random stream depends on
-(study seed, quality, profile index) only: results do not depend on worker
-count, task order or task size, and every system sees the same profiles
-(common random numbers).
+flag, which a resumed run recomputes. A chunk lost from disk reads back as its
+fill value (NaN, or INT_FILL for the integer sample sizes), which ``verify_store``
+reports; ``check_store`` refuses, in one line, anything that is not an intact study
+store of this format. Each profile's random stream depends on (study seed, quality,
+profile index) only: results do not depend on worker count, task order or task size,
+and every system sees the same profiles (common random numbers).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,10 +34,11 @@ import xarray as xr
 
 from . import __version__
 from .bridge import Bridge
+from .errors import InputError
 from .eurocode import additional_damping, damping_lower_limit, frequency_lower, frequency_upper
 from .irregularity import german_spectrum, harmonic_profiles
 from .simulate import simulate
-from .statistics import SLOPE_LIMITS, analyse
+from .statistics import MIN_BOOTSTRAP_PROFILES, SLOPE_LIMITS, analyse
 from .system import auto_time_step, build_system
 from .trains import get_train
 
@@ -50,9 +54,22 @@ __all__ = [
     "study_status",
     "plan",
     "STORE_FORMAT",
+    "MIN_PROFILES",
+    "INT_FILL",
+    "NOT_ESTIMABLE",
+    "StoreError",
     "StoreLockedError",
+    "check_store",
     "verify_store",
 ]
+
+
+class StoreError(ValueError):
+    """A path that is not a railbridge study store of this format, or a damaged one.
+
+    The message is one line: the store, then what is wrong with it.
+    """
+
 
 class StoreLockedError(RuntimeError):
     """Another live run is writing the store."""
@@ -123,11 +140,36 @@ def _heartbeat(lock: Path, stop) -> None:
 
 #: Version of the store layout and of the numerical defaults behind it; a store of another
 #: format is refused. 2: exact-modal at 16 steps per period (was 25), sub-steps at the
-#: support crossings, peaks refined between samples.
-STORE_FORMAT = 2
+#: support crossings, peaks refined between samples. 3: fill values that tell a missing
+#: chunk from data (INT_FILL), NOT_ESTIMABLE sample sizes instead of a default fit
+#: exponent, at least MIN_PROFILES profiles; a format-2 store cannot be resumed without
+#: mixing the two rules, nor verified for lost integer chunks.
+STORE_FORMAT = 3
 GRID_DIMS = ("span", "frequency", "mass", "damping", "quality")
 #: Room for a system's numerical warnings (JSON list) in the store.
 WARNING_CHARS = 1000
+#: Fewest profiles per system: every system's bootstrap convergence fit (the store's
+#: ``required_profiles_*``) needs :data:`railbridge.statistics.MIN_BOOTSTRAP_PROFILES`;
+#: with fewer, :func:`railbridge.statistics.analyse` cannot estimate them at all.
+MIN_PROFILES = MIN_BOOTSTRAP_PROFILES
+#: Zarr fill value of the integer result variables (``required_profiles_*``): a required
+#: sample size is never negative (0 at the least), so -1 cannot be mistaken for data and a
+#: chunk that is missing on disk reads back as -1. Float variables read back NaN (their
+#: fill value), which no finished region holds either. ``done`` and ``failed`` keep fill
+#: value 0 on purpose: a lost flag then reads "not done", so the region is left out of the
+#: figures and recomputed by a resumed run, which is the safe reading.
+INT_FILL = -1
+#: Stored in ``required_profiles_*`` where the statistics give NaN (the convergence fit
+#: is not determined, e.g. no spread of the peaks): data, unlike INT_FILL.
+NOT_ESTIMABLE = -2
+
+
+def _count(value: object, name: str, minimum: int, why: str = "") -> int:
+    """``value`` as an int >= ``minimum``, or an InputError naming ``name``."""
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok or value < minimum:  # type: ignore[operator]
+        raise InputError(f"{name}: must be an integer >= {minimum}{why} (got {value!r}) [count]")
+    return int(value)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -142,6 +184,9 @@ class StudySpec:
     spaced between the bounds; likewise ``n_frequencies`` between the EN 1991-2
     lower and upper frequency limits, unless ``frequencies`` lists them
     explicitly (the same for every span).
+
+    ``profiles`` must be at least :data:`MIN_PROFILES` and ``task_systems`` at least 1
+    (an :class:`~railbridge.errors.InputError`, a ValueError, otherwise).
     """
 
     name: str
@@ -173,6 +218,12 @@ class StudySpec:
     store_peaks: bool = True
     description: str = ""
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # Refused here, when the study is defined, rather than by a worker hours into a run.
+        _count(self.profiles, "profiles", MIN_PROFILES,
+               " for the bootstrap convergence fit of the required sample sizes")
+        _count(self.task_systems, "task_systems", 1, " (systems per Dask task)")
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -356,6 +407,14 @@ def _template(spec: StudySpec) -> xr.Dataset:
             if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls",
                                                                   "required")):
                 ds[name].attrs["units"] = u
+    # The template's values are never written (create_store uses compute=False): what a
+    # region not yet written - or a chunk lost from disk - reads back as is the Zarr fill
+    # value, set here explicitly rather than left to xarray's defaults (see INT_FILL).
+    for name in ds.data_vars:
+        if ds[name].dtype.kind == "f":
+            ds[name].encoding["_FillValue"] = np.nan
+    for name in _REQ_VARS:
+        ds[name].encoding["_FillValue"] = INT_FILL
     ds.attrs.update(study=spec.to_json(), railbridge_version=__version__,
                     store_format=STORE_FORMAT, seed=spec.seed, complete=0,
                     seeds="profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))")
@@ -364,26 +423,180 @@ def _template(spec: StudySpec) -> xr.Dataset:
 
 def create_store(spec: StudySpec, path: str | Path) -> None:
     """Create an empty store (all regions not done) for a study."""
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         _template(spec).to_zarr(path, mode="w-", compute=False, consolidated=False, zarr_format=2)
 
 
 def open_store(path: str | Path) -> xr.Dataset:
-    return xr.open_zarr(path, consolidated=False)
+    """The store as a lazy Dataset, without checks (see :func:`check_store`).
+
+    Fill values are not masked, so integer variables keep their dtype and a missing
+    chunk of one reads as ``INT_FILL``; floats read NaN either way.
+    """
+    return xr.open_zarr(path, consolidated=False, mask_and_scale=False)
+
+
+def _why(exc: BaseException) -> str:
+    """An exception as a short single line, for a message about the store."""
+    text = " ".join(str(exc).split()) or "no detail"
+    return f"{type(exc).__name__}: {text[:200]}"
+
+
+def _expected_vars(spec: StudySpec) -> dict[str, tuple[tuple[str, ...], str]]:
+    """Every data variable a store of ``spec`` holds: its dimensions and dtype kind."""
+    g = GRID_DIMS
+    out = {n: ((*g, "speed"), "f") for n in _SPEED_VARS}
+    out.update({n: ((*g, "speed", "slope_limit"), "i") for n in _REQ_VARS})
+    if spec.store_peaks:
+        out.update({n: ((*g, "speed", "profile"), "f") for n in _PEAK_VARS})
+    out.update(warnings=(g, "U"), done=(g, "i"), failed=(g, "i"), task_seconds=(g, "f"))
+    return out
+
+
+def _read(ds: xr.Dataset, name: str, path: str | Path) -> np.ndarray:
+    """All values of one variable, or a StoreError naming it (a damaged chunk).
+
+    The variable is loaded in place, so reading it again costs nothing.
+    """
+    try:
+        return np.asarray(ds.variables[name].load().values)
+    except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many types on bad bytes
+        raise StoreError(f"{path}: variable '{name}' cannot be read, a chunk is damaged "
+                         f"({_why(exc)})") from None
+
+
+def _same_values(stored: np.ndarray, expected: np.ndarray) -> bool:
+    """Stored coordinate values equal those the study defines (floats to rounding)."""
+    if stored.shape != expected.shape:
+        return False
+    if stored.dtype.kind == "f" and expected.dtype.kind in "fiu":
+        # Grid values come from linspace and power laws: another machine's libm may
+        # differ in the last bit, which is not damage.
+        return bool(np.allclose(stored, expected, rtol=1e-12, atol=0.0))
+    return bool(np.array_equal(stored, expected))
+
+
+def _open_checked(path: str | Path) -> tuple[xr.Dataset, StudySpec]:
+    """Open a store and check it against the study it records (see :func:`check_store`)."""
+    path = Path(path)
+    not_study = f"{path}: not a railbridge study store"
+    if not path.exists():
+        raise StoreError(f"{path}: no such store")
+    if not path.is_dir():
+        raise StoreError(f"{not_study}: a file, not a Zarr folder")
+    if not any(path.iterdir()):
+        raise StoreError(f"{not_study}: an empty folder")
+    if not (path / ".zgroup").is_file() and not (path / "zarr.json").is_file():
+        raise StoreError(f"{not_study}: a folder without Zarr group metadata (.zgroup)")
+    try:
+        with warnings.catch_warnings():
+            # zarr warns about, then skips, a folder whose array metadata were deleted; the
+            # variable is then reported missing below, in one line.
+            warnings.simplefilter("ignore")
+            ds = open_store(path)
+    except Exception as exc:  # noqa: BLE001 - any unreadable metadata is a damaged store
+        raise StoreError(f"{not_study}, or a damaged one: cannot open it as Zarr "
+                         f"({_why(exc)})") from None
+    attrs = ds.attrs
+    if "study" not in attrs and "store_format" not in attrs:
+        raise StoreError(f"{not_study}: it has no 'study' or 'store_format' attribute (the "
+                         "results.zarr of a single `railbridge run` is not a study store)")
+    if "store_format" not in attrs:
+        raise StoreError(f"{path}: store attribute 'store_format' is missing")
+    fmt = attrs["store_format"]
+    if not isinstance(fmt, int | np.integer) or isinstance(fmt, bool | np.bool_):
+        raise StoreError(f"{path}: store attribute 'store_format' is not an integer "
+                         f"(got {fmt!r:.60})")
+    if fmt != STORE_FORMAT:
+        raise StoreError(f"{path}: store format {fmt} written by railbridge "
+                         f"{attrs.get('railbridge_version', '?')}; this version reads format "
+                         f"{STORE_FORMAT}: re-run the study into a new store")
+    text = attrs.get("study")
+    if text is None:
+        raise StoreError(f"{path}: store attribute 'study' is missing")
+    if not isinstance(text, str):
+        raise StoreError(f"{path}: store attribute 'study' is not a string (got "
+                         f"{type(text).__name__})")
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise StoreError(f"{path}: store attribute 'study' is not valid JSON ({_why(exc)})"
+                         ) from None
+    if not isinstance(data, dict):
+        raise StoreError(f"{path}: store attribute 'study' is not a JSON object")
+    try:
+        spec = StudySpec.from_json(text)
+        coords = _coords(spec)  # evaluates every grid value: wrong types fail here
+    except Exception as exc:  # noqa: BLE001 - arbitrary JSON can fail in many ways
+        raise StoreError(f"{path}: store attribute 'study' is not a valid study definition "
+                         f"({_why(exc)})") from None
+    for name, (dims, values, *_) in coords.items():
+        if name not in ds.variables:
+            raise StoreError(f"{path}: coordinate '{name}' is missing")
+        if ds[name].dims != (dims if isinstance(dims, tuple) else (dims,)):
+            raise StoreError(f"{path}: coordinate '{name}' has dimensions {ds[name].dims}")
+        if not _same_values(_read(ds, name, path), np.asarray(values)):
+            raise StoreError(f"{path}: coordinate '{name}' does not match the study recorded "
+                             "in the store")
+    for name, (dims, kind) in _expected_vars(spec).items():
+        if name not in ds.data_vars:
+            raise StoreError(f"{path}: variable '{name}' is missing")
+        if ds[name].dims != dims:
+            raise StoreError(f"{path}: variable '{name}' has dimensions {ds[name].dims}, "
+                             f"expected {dims}")
+        if ds[name].dtype.kind != kind:
+            raise StoreError(f"{path}: variable '{name}' has dtype {ds[name].dtype}")
+    for name in ("done", "failed"):
+        if not np.isin(_read(ds, name, path), (0, 1)).all():
+            raise StoreError(f"{path}: variable '{name}' holds values other than 0 and 1")
+    _read(ds, "task_seconds", path)
+    return ds, spec
+
+
+def check_store(path: str | Path, *, load: bool = False) -> xr.Dataset:
+    """Open a study store, checking that it is one of this format and undamaged in structure.
+
+    Checks: a Zarr folder; the ``store_format`` and ``study`` attributes (an integer equal
+    to :data:`STORE_FORMAT`, a valid study definition in JSON); every coordinate equal to
+    the one the study defines; every variable present with its dimensions and dtype; the
+    per-system ``done``, ``failed`` and ``task_seconds`` readable, the flags 0 or 1. The
+    results themselves are checked by :func:`verify_store`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The study store.
+    load : bool
+        Also read every variable into memory (for figures), so a damaged chunk raises a
+        StoreError naming its variable rather than a codec error later.
+
+    Returns
+    -------
+    xarray.Dataset
+        The store (lazy unless ``load``), opened like :func:`open_store`.
+
+    Raises
+    ------
+    StoreError
+        A ValueError with a one-line message naming the store and what is wrong.
+    """
+    ds, _ = _open_checked(path)
+    if load:
+        for name in ds.variables:
+            _read(ds, str(name), path)  # one variable at a time, to name a damaged one
+    return ds
 
 
 def store_spec(path: str | Path) -> StudySpec:
-    """The study definition recorded in a store (refuses other store formats)."""
-    ds = open_store(path)
-    fmt = int(ds.attrs.get("store_format", -1))
-    if fmt != STORE_FORMAT:
-        raise ValueError(f"{path}: store format {fmt} written by railbridge "
-                         f"{ds.attrs.get('railbridge_version', '?')}; this version reads format "
-                         f"{STORE_FORMAT}")
-    return StudySpec.from_json(ds.attrs["study"])
+    """The study definition recorded in a store (see :func:`check_store` for the checks).
+
+    Raises
+    ------
+    StoreError
+        Not a study store, another store format, or a damaged one.
+    """
+    return _open_checked(path)[1]
 
 
 # --------------------------------------------------------------------------------------
@@ -407,7 +620,9 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     for name in _SPEED_VARS:
         out[name] = ds[name] if name == "time_step" else stats[name]
     for name in _REQ_VARS:
-        out[name] = stats[name].astype(np.int64)
+        # NaN (not estimable) cast to int64 would be an arbitrary negative number.
+        req = stats[name]
+        out[name] = req.fillna(NOT_ESTIMABLE).astype(np.int64)
     if spec.store_peaks:
         for name in _PEAK_VARS:
             out[name] = ds[name]
@@ -427,8 +642,6 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]],
     core, so a lone final task does not leave the other cores idle); results do not
     depend on it.
     """
-    import warnings
-
     spec = StudySpec.from_json(spec_json)
     table = {s.index: s for s in systems(spec)}
     written = []
@@ -508,12 +721,30 @@ def run_study(spec: StudySpec, path: str | Path, *, workers: int | None = None,
     scheduler : str, optional
         Address of an existing Dask scheduler instead of a LocalCluster.
     task_systems : int, optional
-        Systems per task (default ``spec.task_systems``).
+        Systems per task, an integer >= 1 (default ``spec.task_systems``).
     progress : callable, optional
         ``progress(done, total)`` after every finished task.
+
+    Raises
+    ------
+    ValueError
+        Before any work: ``task_systems`` or ``workers`` not an integer >= 1, fewer than
+        :data:`MIN_PROFILES` profiles (an InputError); an existing ``path`` that is not a
+        study store of this format or is damaged (a :class:`StoreError`), or that holds
+        a different study.
+    StoreLockedError
+        Another live run holds the store's lock.
     """
     import threading
 
+    # Bad arguments are refused before the lock, the store or a cluster is touched.
+    if not isinstance(spec, StudySpec):
+        raise TypeError(f"run_study needs a StudySpec, got {type(spec).__name__}")
+    spec.__post_init__()  # again: cheap, and a frozen dataclass can still be bypassed
+    if task_systems is not None:
+        task_systems = _count(task_systems, "task_systems", 1, " (systems per Dask task)")
+    if workers is not None:
+        workers = _count(workers, "workers", 1)
     path = Path(path)
     lock = acquire_lock(path)
     stop = threading.Event()
@@ -532,7 +763,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     if not path.exists():
         create_store(spec, path)
     else:
-        stored = store_spec(path)
+        stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
         if stored.to_json() != spec.to_json():
             raise ValueError(f"{path}: the store holds a different study ('{stored.name}'); "
                              "use another --store or the same study definition")
@@ -542,7 +773,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     table = {s.index: s for s in systems(spec)}
     todo.sort(key=lambda i: -table[i].frequency)
     total = spec.n_systems
-    per = task_systems or spec.task_systems
+    per = spec.task_systems if task_systems is None else task_systems
     groups = [todo[k:k + per] for k in range(0, len(todo), per)]
     stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
     t0 = time.perf_counter()
@@ -586,8 +817,6 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
 
 
 def _mark_failed(path: Path, indices) -> None:
-    import warnings
-
     for idx in indices:
         region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
         flags = xr.Dataset({"failed": (GRID_DIMS, np.ones((1,) * 5, np.int8))})
@@ -605,52 +834,102 @@ def _mark_complete(path: Path) -> None:
     root.attrs["complete"] = complete
 
 
-def verify_store(path: str | Path) -> dict:
-    """Check that every region marked done is complete and finite.
+def _label(ds: xr.Dataset, idx: tuple[int, ...]) -> str:
+    """A system for a message: its grid index and coordinates."""
+    i, j, k, d, q = idx
+    return (f"system {tuple(idx)} (span {float(ds.span[i]):g} m, frequency {j}, mass {k}, "
+            f"damping {ds.damping.values[d]}, quality {float(ds.quality[q]):g})")
 
-    Returns ``{"checked": n, "problems": [...]}``; each problem names the system
-    (its grid coordinates) and the variable.
+
+def _bad_values(name: str, vals: np.ndarray) -> list[str]:
+    """What is wrong with one variable of one done region (empty if nothing)."""
+    if name == "warnings":
+        # A written region always holds a JSON list, "[]" at the least.
+        return [] if str(vals.item()) else ["missing (empty, never written or chunk lost)"]
+    if name == "failed":
+        return []  # 0 or 1 (checked by check_store); 1 on a done region = failed, then redone
+    if vals.dtype.kind in "iu":
+        out = []
+        n_fill = int((vals == INT_FILL).sum())
+        if n_fill:
+            out.append(f"{n_fill} missing values (fill value {INT_FILL}: never written or chunk "
+                       "lost)")
+        n_neg = int(((vals < 0) & (vals != INT_FILL) & (vals != NOT_ESTIMABLE)).sum())
+        if n_neg:
+            out.append(f"{n_neg} negative values")
+        return out
+    bad = int((~np.isfinite(vals)).sum())
+    if bad:
+        if name == "task_seconds":
+            return ["missing (done without a recorded task time)"]
+        return [f"{bad} non-finite values (NaN: never written or chunk lost)"]
+    if name.startswith("peak_") and np.any(vals <= 0):
+        return ["non-positive peaks"]
+    return []
+
+
+def verify_store(path: str | Path) -> dict:
+    """Check that every variable of every region marked done is complete and finite.
+
+    Structural damage (not a study store, another format, an attribute, coordinate or
+    variable missing or garbled, unreadable flags) raises a :class:`StoreError`. Within the
+    done regions, each variable is checked: floats finite (a lost chunk reads NaN), peaks
+    positive, the integer sample sizes not the fill value ``INT_FILL`` (a lost chunk) nor
+    negative, the warnings written; a chunk that cannot be decoded is a problem too.
+
+    Returns
+    -------
+    dict
+        ``{"checked": n, "total": n_systems, "problems": [...]}``; each problem names the
+        system (grid index and coordinates) and the variable.
     """
-    store_spec(path)  # refuses other formats
-    ds = open_store(path).load()
-    done = ds["done"].values.astype(bool)
+    path = Path(path)
+    ds, spec = _open_checked(path)
+    done = _read(ds, "done", path).astype(bool)
+    indices = [tuple(int(i) for i in idx) for idx in np.argwhere(done)]
     problems: list[str] = []
-    names = [n for n in ds.data_vars if set(GRID_DIMS) <= set(ds[n].dims)
-             and n not in ("done", "failed", "task_seconds", "warnings")]
-    for idx in np.argwhere(done):
-        sel = dict(zip(GRID_DIMS, (int(i) for i in idx), strict=True))
-        label = (f"span {float(ds.span[sel['span']]):g} m, frequency {sel['frequency']}, "
-                 f"mass {sel['mass']}, damping {ds.damping.values[sel['damping']]}, "
-                 f"quality {float(ds.quality[sel['quality']]):g}")
-        for n in names:
-            vals = ds[n].isel(sel).values
-            if n.startswith("required_profiles"):
-                if np.any(vals < 0):
-                    problems.append(f"{label}: {n} missing")
-            elif not np.all(np.isfinite(vals)):
-                problems.append(f"{label}: {n} has {int((~np.isfinite(vals)).sum())} "
-                                f"non-finite values")
-            elif n.startswith("peak_") and np.any(vals <= 0):
-                problems.append(f"{label}: {n} has non-positive peaks")
-        if not np.isfinite(ds["task_seconds"].isel(sel).values):
-            problems.append(f"{label}: done without a recorded task time")
-    return {"checked": int(done.sum()), "total": int(done.size), "problems": problems}
+    for name in _expected_vars(spec):
+        if name == "done":
+            continue
+        try:
+            whole = np.asarray(ds[name].values)  # one read when nothing is damaged
+        except Exception:  # noqa: BLE001 - a damaged chunk: find which, region by region
+            whole = None
+        for idx in indices:
+            if whole is not None:
+                vals = whole[idx]
+            else:
+                try:
+                    vals = np.asarray(ds[name].isel(dict(zip(GRID_DIMS, idx, strict=True)))
+                                      .values)
+                except Exception as exc:  # noqa: BLE001 - zarr and codecs raise many types
+                    problems.append(f"{_label(ds, idx)}: {name} cannot be read, its chunk is "
+                                    f"damaged ({_why(exc)})")
+                    continue
+            problems += [f"{_label(ds, idx)}: {name} {p}" for p in _bad_values(name, vals)]
+    return {"checked": len(indices), "total": int(done.size), "problems": problems}
 
 
 def study_status(path: str | Path) -> dict:
-    """Done / remaining counts, measured seconds per system and an ETA [s]."""
-    ds = open_store(path)
-    done = ds["done"].values
-    secs = ds["task_seconds"].values
-    failed = int(((ds["failed"].values == 1) & (done == 0)).sum())
+    """Done / remaining counts, measured seconds per system and an ETA [s].
+
+    Raises a :class:`StoreError` if the path is not a study store of this format or is
+    damaged (see :func:`check_store`).
+    """
+    path = Path(path)
+    ds, _ = _open_checked(path)
+    done = _read(ds, "done", path)
+    secs = _read(ds, "task_seconds", path)
+    failed = int(((_read(ds, "failed", path) == 1) & (done == 0)).sum())
+    notes = _read(ds, "warnings", path)
     n_done, total = int(done.sum()), int(done.size)
-    mean = float(np.nanmean(secs)) if n_done else float("nan")
+    timed = secs[(done == 1) & np.isfinite(secs)]
+    mean = float(timed.mean()) if timed.size else float("nan")
     return {"done": n_done, "remaining": total - n_done, "total": total, "failed": failed,
             "complete": bool(done.all()),
             "mean_seconds_per_system": mean,
             "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan"),
-            "with_warnings": int(sum(1 for w in np.ravel(ds["warnings"].values)
-                                     if w not in ("", "[]"))) if "warnings" in ds else 0}
+            "with_warnings": int(sum(1 for w in np.ravel(notes) if w not in ("", "[]")))}
 
 
 # --------------------------------------------------------------------------------------

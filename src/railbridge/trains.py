@@ -13,10 +13,25 @@ Built-in trains
     Zhai et al. 2009).
 ``hslm-a1`` ... ``hslm-a10``
     The EN 1991-2 Annex E high-speed load models (moving forces).
+
+Train files
+-----------
+:func:`load_train` reads a UTF-8 TOML file of at most :data:`MAX_FILE_BYTES`
+bytes; anything wrong with it is an :class:`~railbridge.errors.InputError`, one
+line naming the file. Every axle must lie on its own vehicle, within
+``[0, length]`` behind the vehicle's front (for a ``rail-vehicle`` the axles
+follow from ``front_overhang``, ``pivot_distance`` and ``wheelbase``); the axles
+of a ``moving-force`` vehicle may be listed in any order and are sorted front to
+rear with their loads. A train has at most :data:`MAX_VEHICLES` vehicles,
+:data:`MAX_AXLES` axles and :data:`MAX_TRAIN_LENGTH` metres, checked on the counts
+before the vehicles are expanded; each vehicle key has a physical range (see
+``Mass``, ``Stiffness``, ... below) and no vehicle may have a natural frequency
+above :data:`MAX_VEHICLE_FREQUENCY`.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -24,37 +39,171 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from .errors import InputError, _suggest, format_validation_error, model_keys
-from .vehicles import MovingForce, RailVehicle, SprungMass, Vehicle, VehicleMatrices
+from .tomlfile import MAX_FILE_BYTES, read_toml
+from .vehicles import (
+    AXLE_TOLERANCE,
+    MovingForce,
+    RailVehicle,
+    SprungMass,
+    Vehicle,
+    VehicleMatrices,
+    natural_frequencies,
+)
 
-__all__ = ["Train", "builtin_trains", "get_train", "load_train", "train_from_dict", "hslm_a"]
+__all__ = ["MAX_AXLES", "MAX_FILE_BYTES", "MAX_TRAIN_LENGTH", "MAX_VEHICLES", "MAX_VEHICLE_FREQUENCY",
+           "Train", "builtin_trains", "get_train", "load_train", "train_from_dict", "hslm_a"]
 
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+# Limits of a train file. Each is checked on the file's numbers, before any vehicle
+# is expanded, so an absurd input fails at once instead of exhausting memory or
+# running for hours in the solver.
+
+#: Most vehicles in one train (the ``count`` of all ``[[vehicles]]`` summed). The
+#: longest trains ever run, heavy-haul ore trains, had about 700 vehicles; European
+#: freight trains are normally limited to 740 m (about 40 vehicles).
+MAX_VEHICLES = 1000
+#: Most axles in one train: the longest ore trains had under 3000.
+MAX_AXLES = 5000
+#: Longest train [m]: the record heavy-haul train was 7.35 km long.
+MAX_TRAIN_LENGTH = 10_000.0
+#: Highest natural frequency [Hz] of a vehicle standing on a rigid rail. Railway
+#: vehicles stay below a few tens of Hz (the built-in Railjet: 11 Hz, bogie pitch); the
+#: automatic time step resolves the fastest vehicle mode, so a vehicle at 1 kHz
+#: already needs ~1e5 steps for a few seconds of run, and beyond that the run cost
+#: grows without bound (a stiffness of 1e300 N/m would never finish).
+MAX_VEHICLE_FREQUENCY = 1000.0
+#: Smallest non-zero axle position or front overhang [m]: a micrometre, below any
+#: survey accuracy; a smaller non-zero value is rounding noise or a denormal.
+MIN_POSITION = 1e-6
+
+
+def _range(lo: float, hi: float) -> object:
+    """A finite float in ``[lo, hi]``."""
+    return Annotated[float, Field(ge=lo, le=hi, allow_inf_nan=False)]
+
+
+def _zero_or_range(lo: float, hi: float) -> object:
+    """A finite float that is exactly 0 (a meaningful "none", e.g. no damping) or in ``[lo, hi]``."""
+
+    def check(value: float) -> float:
+        if value != 0 and not lo <= value <= hi:
+            raise _spec_error(f"Input should be 0 or between {lo:g} and {hi:g}")
+        return value
+
+    return Annotated[float, Field(allow_inf_nan=False), AfterValidator(check)]
+
+
+# Physical ranges of the vehicle keys (SI). The bounds sit orders of magnitude
+# outside every railway vehicle (the Railjet values are quoted for scale) and
+# exist to refuse denormals, typos and unit slips (tonnes for kg, kN for N) with
+# one line at validation, instead of a singular matrix, an overflow or a time step
+# of 1e-150 s in the solver.
+#: Vehicle length over buffers: a vehicle is longer than its wheels (0.9 m), and no
+#: longer than a whole train.
+Length = _range(0.1, MAX_TRAIN_LENGTH)
+#: Distances between bogie centres (Railjet 9.9 m, 19 m) and axles of a bogie (2.5 m,
+#: 3 m); the upper bound is the vehicle length, checked with the geometry.
+Distance = _range(0.1, MAX_TRAIN_LENGTH)
+#: Body, bogie and sprung masses (Railjet 2.6 t .. 67 t; sprung-mass benchmarks 5.75 t).
+Mass = _range(1.0, 1e6)
+#: Unsprung wheelset or wheel mass (Railjet 1.8 t); 0 = massless wheel.
+WheelMass = _zero_or_range(1.0, 1e5)
+#: Pitch moments of inertia (Railjet bogie 1476 kg m^2, body 2.1e6 kg m^2).
+Inertia = _range(1.0, 1e9)
+#: Suspension stiffness (Railjet 0.86e6 .. 4.8e6 N/m; wheel-rail contact ~1e9 N/m).
+Stiffness = _range(1.0, 1e12)
+#: Suspension damping (Railjet 8e3 .. 9e4 N s/m); 0 = undamped benchmark.
+Damping = _zero_or_range(1.0, 1e10)
+#: Axle loads of moving forces (170 kN .. 250 kN in practice); 0 = unloaded axle.
+Load = _zero_or_range(1.0, 1e7)
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _spec_error(message: str) -> PydanticCustomError:
+    """A validation error whose text is exactly ``message`` (no "Value error," prefix)."""
+    # Passed as context, not as the template, so braces in a vehicle name stay literal.
+    return PydanticCustomError("vehicle", "{message}", {"message": message})
 
 
 class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str = ""
     count: Annotated[int, Field(ge=1)] = 1
-    length: PositiveFloat
+    length: Length
+
+    @property
+    def label(self) -> str:
+        """The vehicle as the file names it: ``rail-vehicle 'coach'``."""
+        kind = getattr(self, "kind", "vehicle")
+        return f"{kind} {self.name!r}" if self.name else kind
+
+    @property
+    def n_axles(self) -> int:
+        return len(self.axles_from_front)
+
+    @property
+    def axles_from_front(self) -> tuple[float, ...]:
+        """Axle positions behind this vehicle's front [m], as the file gives or implies them."""
+        raise NotImplementedError
+
+    def _check_position(self, key: str, value: float) -> None:
+        """Refuse a position outside ``[0, length]`` naming the vehicle, key, value and range."""
+        allowed = f"allowed 0 .. {self.length:g} m (0 .. length)"
+        if value < 0:
+            raise _spec_error(f"{self.label}: {key} = {value:g} m lies ahead of the vehicle front; "
+                              f"{allowed}")
+        if value > self.length:
+            raise _spec_error(f"{self.label}: {key} = {value:g} m lies behind the vehicle's rear "
+                              f"end; {allowed}")
+        if 0 < value < MIN_POSITION:
+            raise _spec_error(f"{self.label}: {key} = {value:g} m: a position is 0 or at least "
+                              f"{MIN_POSITION:g} m")
+
+    def _check_frequency(self, vehicle: Vehicle) -> None:
+        """Refuse a vehicle whose fastest mode no railway vehicle has (see MAX_VEHICLE_FREQUENCY)."""
+        modes = natural_frequencies(vehicle)
+        if not modes:
+            return
+        name, f, _ = max(modes, key=lambda m: m[1])
+        if not f <= MAX_VEHICLE_FREQUENCY:
+            raise _spec_error(
+                f"{self.label}: its {name} mode has a natural frequency of {f:.3g} Hz, above the "
+                f"{MAX_VEHICLE_FREQUENCY:g} Hz limit (railway vehicles stay below a few tens of Hz): check "
+                "the masses, stiffnesses and their units")
 
 
 class MovingForceSpec(_Spec):
-    """``kind = "moving-force"``: lengths [m], loads [N]."""
+    """``kind = "moving-force"``: lengths [m], loads [N].
+
+    Axles may be listed in any order: they are sorted front to rear together with
+    their loads (:class:`railbridge.vehicles.MovingForce`).
+    """
 
     kind: Literal["moving-force"]
-    axles: list[NonNegFloat] = Field(min_length=1)
-    loads: list[NonNegFloat] = Field(min_length=1)
+    axles: list[FiniteFloat] = Field(min_length=1, max_length=MAX_AXLES)
+    loads: list[Load] = Field(min_length=1, max_length=MAX_AXLES)
+
+    @property
+    def axles_from_front(self) -> tuple[float, ...]:
+        return tuple(sorted(self.axles))
 
     @model_validator(mode="after")
     def _same_length(self) -> MovingForceSpec:
         if len(self.axles) != len(self.loads):
-            raise ValueError("axles and loads must have the same number of entries")
-        if max(self.axles) > self.length:
-            raise ValueError("an axle lies behind the vehicle's rear end")
+            raise _spec_error(f"{self.label}: axles and loads must have the same number of "
+                              f"entries (got {len(self.axles)} axles, {len(self.loads)} loads)")
+        for k, a in enumerate(self.axles):
+            self._check_position(f"axles[{k}]", a)
         return self
 
     def build(self) -> MovingForce:
@@ -65,11 +214,21 @@ class SprungMassSpec(_Spec):
     """``kind = "sprung-mass"``: mass [kg], stiffness [N/m], damping [N s/m]."""
 
     kind: Literal["sprung-mass"]
-    axles: list[NonNegFloat] = Field(min_length=1, max_length=1)
-    mass: PositiveFloat
-    stiffness: PositiveFloat
-    damping: NonNegFloat = 0.0
-    wheel_mass: NonNegFloat = 0.0
+    axles: list[FiniteFloat] = Field(min_length=1, max_length=1)
+    mass: Mass
+    stiffness: Stiffness
+    damping: Damping = 0.0
+    wheel_mass: WheelMass = 0.0
+
+    @property
+    def axles_from_front(self) -> tuple[float, ...]:
+        return (self.axles[0],)
+
+    @model_validator(mode="after")
+    def _check(self) -> SprungMassSpec:
+        self._check_position("axles[0]", self.axles[0])
+        self._check_frequency(self.build())
+        return self
 
     def build(self) -> SprungMass:
         return SprungMass(self.length, self.axles[0], self.mass, self.stiffness, self.damping,
@@ -77,28 +236,47 @@ class SprungMassSpec(_Spec):
 
 
 class RailVehicleSpec(_Spec):
-    """``kind = "rail-vehicle"``: the 10-DOF vehicle, SI units."""
+    """``kind = "rail-vehicle"``: the 10-DOF vehicle, SI units.
+
+    Its four axles follow from the geometry: ``front_overhang``, ``+ wheelbase``,
+    ``+ pivot_distance`` and ``+ pivot_distance + wheelbase`` behind its front.
+    """
 
     kind: Literal["rail-vehicle"]
-    front_overhang: NonNegFloat
-    pivot_distance: PositiveFloat
-    wheelbase: PositiveFloat
-    body_mass: PositiveFloat
-    body_pitch_inertia: PositiveFloat
-    bogie_mass: PositiveFloat
-    bogie_pitch_inertia: PositiveFloat
-    wheelset_mass: NonNegFloat
-    primary_stiffness: PositiveFloat
-    primary_damping: NonNegFloat
-    secondary_stiffness: PositiveFloat
-    secondary_damping: NonNegFloat
+    front_overhang: FiniteFloat
+    pivot_distance: Distance
+    wheelbase: Distance
+    body_mass: Mass
+    body_pitch_inertia: Inertia
+    bogie_mass: Mass
+    bogie_pitch_inertia: Inertia
+    wheelset_mass: WheelMass
+    primary_stiffness: Stiffness
+    primary_damping: Damping
+    secondary_stiffness: Stiffness
+    secondary_damping: Damping
+
+    @property
+    def axles_from_front(self) -> tuple[float, ...]:
+        f, a2, b2 = self.front_overhang, self.pivot_distance, self.wheelbase
+        # The same sums as RailVehicle.axles, so the check sees the positions the solver uses.
+        return (f, f + b2, f + a2, f + a2 + b2)
 
     @model_validator(mode="after")
     def _geometry(self) -> RailVehicleSpec:
-        if self.front_overhang + self.pivot_distance + self.wheelbase > self.length + 1e-9:
-            raise ValueError("front_overhang + pivot_distance + wheelbase exceeds length")
+        self._check_position("front_overhang (first axle)", self.front_overhang)
         if self.wheelbase >= self.pivot_distance:
-            raise ValueError("wheelbase must be shorter than pivot_distance")
+            # Otherwise the bogies overlap and the axles are no longer front to rear.
+            raise _spec_error(f"{self.label}: wheelbase = {self.wheelbase:g} m must be shorter "
+                              f"than pivot_distance = {self.pivot_distance:g} m")
+        rear = self.axles_from_front[-1]
+        if rear > self.length + AXLE_TOLERANCE:
+            raise _spec_error(
+                f"{self.label}: the rear axle at front_overhang + pivot_distance + wheelbase = "
+                f"{self.front_overhang:g} + {self.pivot_distance:g} + {self.wheelbase:g} = "
+                f"{rear:g} m lies behind the vehicle's rear end; allowed 0 .. {self.length:g} m "
+                "(0 .. length)")
+        self._check_frequency(self.build())
         return self
 
     def build(self) -> RailVehicle:
@@ -116,7 +294,35 @@ class TrainSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str
     description: str = ""
-    vehicles: list[VehicleSpec] = Field(min_length=1)
+    vehicles: list[VehicleSpec] = Field(min_length=1, max_length=MAX_VEHICLES)
+
+
+def _how_many(n: int) -> str:
+    """An exact count, or its order of magnitude when printing every digit would not help."""
+    return str(n) if n < 10**15 else f"about 1e{int(math.log10(n))}"
+
+
+def _check_size(spec: TrainSpec) -> None:
+    """Refuse a train beyond the limits from its counts alone, before expanding it.
+
+    Raises
+    ------
+    InputError
+        ``vehicles: the train has ...``, without the file (the caller adds it).
+    """
+    # Counts first, in exact integers: a count of 10**400 must never reach a float.
+    n_vehicles = sum(v.count for v in spec.vehicles)
+    if n_vehicles > MAX_VEHICLES:
+        raise InputError(f"vehicles: the train has {_how_many(n_vehicles)} vehicles (count summed "
+                         f"over [[vehicles]]), more than the limit of {MAX_VEHICLES}")
+    n_axles = sum(v.count * v.n_axles for v in spec.vehicles)
+    if n_axles > MAX_AXLES:
+        raise InputError(f"vehicles: the train has {_how_many(n_axles)} axles, more than the "
+                         f"limit of {MAX_AXLES}")
+    length = math.fsum(v.count * v.length for v in spec.vehicles)
+    if length > MAX_TRAIN_LENGTH:
+        raise InputError(f"vehicles: the train is {length:.6g} m long, more than the limit of "
+                         f"{MAX_TRAIN_LENGTH:g} m")
 
 
 @dataclass(frozen=True)
@@ -182,6 +388,10 @@ def train_from_dict(data: dict, source: str = "train") -> Train:
     except ValidationError as exc:
         keys = model_keys(TrainSpec, MovingForceSpec, SprungMassSpec, RailVehicleSpec)
         raise InputError(format_validation_error(exc, keys), source) from None
+    try:
+        _check_size(spec)
+    except InputError as exc:
+        raise exc.located(source) from None
     vehicles: list[Vehicle] = []
     names: list[str] = []
     for v in spec.vehicles:
@@ -193,14 +403,25 @@ def train_from_dict(data: dict, source: str = "train") -> Train:
 
 
 def load_train(path: str | Path) -> Train:
-    """Read a train TOML file."""
+    """Read a train TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A UTF-8 TOML file of at most :data:`MAX_FILE_BYTES` bytes.
+
+    Returns
+    -------
+    Train
+
+    Raises
+    ------
+    InputError
+        One line naming the file for anything wrong with it: missing, a directory,
+        unreadable, binary, not UTF-8, empty, malformed TOML, invalid or too big a train.
+    """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError("train file not found", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"malformed TOML: {exc}", path) from None
+    data = read_toml(path, "train file")
     return train_from_dict(data, str(path))
 
 

@@ -27,12 +27,14 @@ References
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
 __all__ = [
+    "AXLE_TOLERANCE",
     "GRAVITY",
     "MovingForce",
     "SprungMass",
@@ -44,6 +46,12 @@ __all__ = [
 
 #: Standard gravity [m/s^2] used for the static axle loads.
 GRAVITY = 9.81
+
+#: How far [m] an axle may lie outside ``[0, length]`` of its vehicle: only the
+#: rounding of a derived position (e.g. ``front_overhang + pivot_distance +
+#: wheelbase``) for a vehicle whose rear axle sits exactly at its rear end. A
+#: nanometre is physically nothing, yet far above the rounding of any sum of lengths.
+AXLE_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -145,9 +153,26 @@ def _check_positive(obj: object, names: tuple[str, ...], allow_zero: tuple[str, 
     for name in names:
         value = getattr(obj, name)
         ok = math.isfinite(value) and (value >= 0 if name in allow_zero else value > 0)
+        # A denormal (subnormal) value is positive but makes no physical sense and
+        # slows every floating-point operation it enters; treat it as invalid.
+        ok = ok and (value == 0 or abs(value) >= sys.float_info.min)
         if not ok:
             need = "non-negative" if name in allow_zero else "positive"
-            raise ValueError(f"{type(obj).__name__} {name} must be {need}, got {value!r}")
+            raise ValueError(f"{type(obj).__name__} {name} must be {need} and not denormal, "
+                             f"got {value!r}")
+
+
+def _check_axles(obj: object, axles: tuple[float, ...], length: float) -> None:
+    """Refuse an axle ahead of the vehicle front or behind its rear end.
+
+    Vehicles are placed back to back, so an axle outside ``[0, length]`` would
+    land on a neighbouring vehicle and break the front-to-rear order of the
+    train's axles that the solver relies on.
+    """
+    for k, a in enumerate(axles):
+        if not (math.isfinite(a) and 0.0 <= a <= length + AXLE_TOLERANCE):
+            raise ValueError(f"{type(obj).__name__} axle {k} at {a!r} m lies outside the vehicle: "
+                             f"allowed 0 .. {length:g} m (0 .. length)")
 
 
 @dataclass(frozen=True)
@@ -173,6 +198,9 @@ class MovingForce:
         _check_positive(self, ("length",))
         if len(self.axles) != len(self.loads) or not self.axles:
             raise ValueError("moving-force: axles and loads need the same, non-zero length")
+        _check_axles(self, tuple(float(a) for a in self.axles), self.length)
+        if not all(math.isfinite(p) and p >= 0 for p in self.loads):
+            raise ValueError(f"moving-force: loads must be finite and non-negative, got {self.loads}")
         # The solver relies on axles listed front to rear; sort loads along with them.
         order = sorted(range(len(self.axles)), key=lambda k: self.axles[k])
         object.__setattr__(self, "axles", tuple(float(self.axles[k]) for k in order))
@@ -219,6 +247,7 @@ class SprungMass:
     def __post_init__(self) -> None:
         _check_positive(self, ("length", "mass", "stiffness", "damping", "wheel_mass"),
                         allow_zero=("damping", "wheel_mass"))
+        _check_axles(self, (float(self.axle),), self.length)
 
     @property
     def axles(self) -> tuple[float, ...]:
@@ -284,8 +313,9 @@ class RailVehicle:
              "primary_stiffness", "primary_damping", "secondary_stiffness", "secondary_damping"),
             allow_zero=("front_overhang", "wheelset_mass", "primary_damping", "secondary_damping"),
         )
-        if self.front_overhang + self.pivot_distance + self.wheelbase > self.length + 1e-9:
-            raise ValueError("rail-vehicle: axles reach beyond the vehicle length")
+        # The axles follow from the geometry (see ``axles``): the first at front_overhang,
+        # the last at front_overhang + pivot_distance + wheelbase.
+        _check_axles(self, self.axles, self.length)
         if self.wheelbase >= self.pivot_distance:
             raise ValueError("rail-vehicle: wheelbase must be shorter than the pivot distance")
 

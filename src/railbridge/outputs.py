@@ -1,0 +1,208 @@
+"""The output folder of ``railbridge run``: written as one unit, locked, tied to its results.
+
+A run's folder (``results.zarr``, ``summary.json``, ``statistics.csv``, ``config.toml``,
+figures, optional ``histories.zarr``) is written into a hidden scratch folder beside it
+and then swapped in whole, so a failure or a signal part-way leaves either the old
+folder or the new one, never a mix. A lock file (``OUTDIR.lock``) keeps a second run
+from writing the same folder at the same time. Every run gets a ``run_id`` (stored in
+the results' attributes, ``summary.json`` and the marker file ``.railbridge-run.json``);
+files that ``railbridge bootstrap`` and ``railbridge fit`` derive from the results name
+the ``run_id`` they came from.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import shutil
+import tempfile
+import threading
+import time
+import uuid
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+import xarray as xr
+
+from . import __version__
+from .errors import InputError
+
+__all__ = ["MARKER", "check_outdir", "output_lock", "write_run", "run_id_of"]
+
+#: Marks a folder written by ``railbridge run`` (only such a folder is ever replaced).
+MARKER = ".railbridge-run.json"
+_SCRATCH_PREFIX = ".railbridge-"
+
+
+def check_outdir(outdir: Path, overwrite: bool) -> None:
+    """Refuse an output folder that cannot be written, before any computing.
+
+    Raises InputError if ``outdir`` is a file, if no folder on its path can be
+    created or written, or if it exists and is not empty without ``overwrite``; with
+    ``overwrite`` a non-empty folder must be an earlier run's (it holds :data:`MARKER`),
+    so that ``-o .`` can never delete a working directory.
+    """
+    if outdir.exists() and not outdir.is_dir():
+        raise InputError("is a file, not a folder", f"-o {outdir}")
+    parent = outdir.resolve().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write in {parent}", f"-o {outdir}")
+    if outdir.is_dir() and any(outdir.iterdir()):
+        if not overwrite:
+            raise InputError("exists and is not empty; use --overwrite to replace it as a whole, "
+                             "or choose another folder", f"-o {outdir}")
+        if not (outdir / MARKER).is_file():
+            raise InputError(f"is not the output folder of a railbridge run (no {MARKER}); it "
+                             f"will not be replaced", f"-o {outdir}")
+        if not os.access(outdir.resolve().parent, os.W_OK | os.X_OK):
+            raise InputError("cannot replace it (its parent is not writable)", f"-o {outdir}")
+
+
+@contextlib.contextmanager
+def output_lock(outdir: Path) -> Iterator[Path]:
+    """Hold ``OUTDIR.lock`` while a run computes and writes (StoreLockedError if taken)."""
+    from .study import HEARTBEAT_SECONDS, acquire_lock
+
+    outdir.resolve().parent.mkdir(parents=True, exist_ok=True)
+    lock = acquire_lock(outdir)
+    stop = threading.Event()
+
+    def beat() -> None:  # a long run stays visibly alive to a run on another host
+        while not stop.wait(HEARTBEAT_SECONDS):
+            try:
+                data = json.loads(lock.read_text())
+                data["heartbeat"] = time.time()
+                lock.write_text(json.dumps(data))
+            except (OSError, ValueError):
+                return
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield lock
+    finally:
+        stop.set()
+        lock.unlink(missing_ok=True)
+
+
+def run_id_of(ds: xr.Dataset) -> str | None:
+    """The ``run_id`` of stored results (None for results written before run ids)."""
+    value = ds.attrs.get("run_id")
+    return str(value) if value is not None else None
+
+
+def _replace(tmp: Path, outdir: Path) -> None:
+    """Swap the finished scratch folder in for ``outdir`` (two renames, old one last out)."""
+    old = None
+    if outdir.exists():
+        old = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX + "old-", dir=outdir.parent))
+        old.rmdir()
+        outdir.rename(old)
+    try:
+        tmp.rename(outdir)
+    except OSError:
+        if old is not None:
+            old.rename(outdir)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_run(ds: xr.Dataset, resolved: dict, outdir: Path, *, pf: float, resamples: int,
+              acceleration_limit: float, significance: float, seed: int,
+              histories: dict[float, xr.Dataset] | None = None,
+              notes: list[str] | None = None) -> tuple[xr.Dataset, dict]:
+    """Analyse a run's peaks and write its whole output folder as one unit.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Output of :func:`railbridge.simulate.simulate`.
+    resolved : dict
+        The run's configuration with every default filled in (``config.toml``).
+    outdir : Path
+        The output folder (replaced as a whole if it exists; see :func:`check_outdir`).
+    pf, resamples, acceleration_limit, significance, seed
+        ``[statistics]`` and ``analysis.seed`` of the configuration.
+    histories : dict, optional
+        Time histories by speed [m/s] (``histories.zarr``, one group per speed).
+    notes : list of str, optional
+        Warnings raised while configuring and simulating, stored with the results.
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The results with their statistics, and the summary written to ``summary.json``.
+    """
+    from .plots import plot_amplification, plot_profiles, plot_spectra
+    from .statistics import analyse, fit_distributions, json_ready, range_notes, statistics_table
+    from .statistics import summary as run_summary
+
+    run_id = uuid.uuid4().hex
+    ds = ds.merge(analyse(ds, pf=pf, resamples=resamples, seed=seed))
+    notes = list(dict.fromkeys([*(notes or []), *json.loads(ds.attrs.get("warnings", "[]")),
+                                *range_notes(ds)]))
+    ds.attrs.update(config=json.dumps(resolved), railbridge_version=__version__, seed=seed,
+                    resamples=resamples, run_id=run_id, warnings=json.dumps(notes))
+    info = run_summary(ds, pf=pf, acceleration_limit=acceleration_limit)
+    info = {"run_id": run_id, **info, "warnings": notes}
+    if "required_profiles" in ds.attrs:
+        required = int(ds.attrs["required_profiles"])
+        info["adaptive"] = {"profiles_run": int(ds.sizes["profile"]),
+                            "required": required if required >= 0 else None,
+                            "converged": bool(ds.attrs["adaptive_converged"]),
+                            "criterion": float(ds.attrs["adaptive_criterion"])}
+    if ds.sizes["profile"] >= 8:
+        fits = {q: fit_distributions(ds[f"peak_{q}"], significance)
+                for q in ("deflection", "acceleration")}
+        info["fits"] = {q: {str(d): {"acceptance_rate": float(f.acceptance_rate.sel(distribution=d)),
+                                     "mean_p_value": float(f.mean_p_value.sel(distribution=d))}
+                            for d in f.distribution.values} for q, f in fits.items()}
+    reasons = info.pop("not_estimable")
+    info = json_ready(info, reasons)
+    for key in list(reasons):
+        if key.startswith("fits.") and reasons[key] == "not estimable":
+            reasons[key] = "no spread of the peaks at any speed: nothing to fit"
+    info["not_estimable"] = reasons
+    outdir.resolve().parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX, dir=outdir.resolve().parent))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # zarr v3 consolidated-metadata note
+            ds.to_zarr(tmp / "results.zarr", mode="w")
+            for v, th in (histories or {}).items():
+                th.to_zarr(tmp / "histories.zarr", group=f"v{float(v):g}",
+                           mode="a" if (tmp / "histories.zarr").exists() else "w")
+        (tmp / "config.toml").write_text(tomli_w.dumps(resolved))
+        (tmp / "summary.json").write_text(json.dumps(info, indent=2, allow_nan=False))
+        rows = json_ready(statistics_table(ds))
+        with open(tmp / "statistics.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        plot_spectra(ds, tmp / "spectra")
+        if ds.sizes["profile"]:
+            plot_amplification(ds, tmp / "amplification")
+        _example_profiles(resolved, tmp / "profiles", plot_profiles)
+        (tmp / MARKER).write_text(json.dumps({"run_id": run_id, "railbridge": __version__}))
+        _replace(tmp, outdir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return ds, info
+
+
+def _example_profiles(resolved: dict, path: Path, plot) -> None:
+    from .irregularity import german_spectrum, harmonic_profiles
+
+    x = np.arange(0.0, 50.0, 0.05)
+    seed = int(resolved["analysis"]["seed"])
+    curves = {f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
+              for a in (0.0, 0.5, 1.0)}
+    plot(x, curves, path)
