@@ -48,8 +48,6 @@ def main(*args, cwd=None):
     buf = io.StringIO()
     old_argv, old_cwd = sys.argv, os.getcwd()
     sys.argv = ["railbridge", *map(str, args)]
-    console, err = cli.console.file, cli.err_console.file
-    cli.console.file = cli.err_console.file = buf
     try:
         if cwd is not None:
             os.chdir(cwd)
@@ -62,7 +60,6 @@ def main(*args, cwd=None):
     finally:
         sys.argv = old_argv
         os.chdir(old_cwd)
-        cli.console.file, cli.err_console.file = console, err
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
     return code, buf.getvalue()
 
