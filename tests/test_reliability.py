@@ -448,3 +448,23 @@ def test_outputs_marker_names_the_run(unsorted_run):
     d, _ = unsorted_run
     marker = json.loads((d / "out" / outputs.MARKER).read_text())
     assert marker["run_id"] == strict_json(d / "out" / "summary.json")["run_id"]
+
+
+def test_bootstrap_fit_and_figures_on_the_wrong_folder(unsorted_run, tmp_path):
+    d, _ = unsorted_run
+    for args in (["bootstrap", tmp_path], ["fit", tmp_path], ["study", "figures", tmp_path],
+                 ["study", "figures", d / "out" / "results.zarr"],
+                 ["study", "status", d / "out" / "results.zarr"],
+                 ["bootstrap", d / "out", "--speed", 300], ["fit", d / "out", "--speed", 10]):
+        code, text = main(*args)
+        assert code == 2, (args, text)
+        one_error_line(text)
+
+
+def test_diverging_run_names_the_implausible_input(tmp_path):
+    (tmp_path / "c.toml").write_text("[irregularity]\namplitude = 1e6\n[analysis]\n"
+                                     "speeds = [60]\nprofiles = 2\n")
+    code, text = main("run", tmp_path / "c.toml", "-o", tmp_path / "o")
+    assert code == 2
+    assert "diverged" in text and "implausible input: irregularity.amplitude" in text
+    assert not (tmp_path / "o").exists()

@@ -111,7 +111,7 @@ def run(
                              significance=st.significance, seed=an.seed, histories=histories,
                              notes=notes)
     except NumericalError as exc:
-        hints = plausibility(bridge, train, speeds)
+        hints = plausibility(bridge, train, speeds) + [n for n in notes if "amplitude" in n]
         _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
     except InputError as exc:
         _fail(str(exc.located(config)))
@@ -259,9 +259,13 @@ def _read_results(path: Path):
     if not store.exists():
         _fail(f"{path}: no results.zarr found")
     try:
-        return xr.open_zarr(store).load()
+        ds = xr.open_zarr(store).load()
     except Exception as exc:  # noqa: BLE001 - any unreadable store is the user's input problem
         _fail(f"{store}: cannot read results ({type(exc).__name__}: {exc})".splitlines()[0])
+    for name in ("peak_deflection", "peak_acceleration"):
+        if name not in ds or ds[name].dims != ("speed", "profile"):
+            _fail(f"{store}: not the results of a railbridge run (no {name}(speed, profile))")
+    return ds
 
 
 @app.command()

@@ -251,6 +251,10 @@ def build_run(cfg: RunConfig):
     irr, an = cfg.irregularity, cfg.analysis
     speeds = an.speed_values()
     run_cost(cfg, bridge, train, speeds)  # refuse what cannot fit before allocating anything
+    amp = resolved["irregularity"]["amplitude"]
+    if irr.psd != "none" and amp > 10.0:
+        warnings.warn(f"irregularity.amplitude: {amp:g} scales the profiles to {amp:g} times the "
+                      f"PSD's (a scale factor, 1 = the PSD itself)", ConfigWarning, stacklevel=2)
     if irr.profile_file is not None:
         profiles = read_profile_csv(irr.profile_file, irr.interpolation)
         lo, hi = float(profiles.x[0]), float(profiles.x[-1])
