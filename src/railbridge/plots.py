@@ -99,17 +99,24 @@ def plot_amplification(ds: xr.Dataset, path: str | Path) -> list[Path]:
         for ax, q, label in ((axes[0], "deflection", "χ deflection [-]"),
                              (axes[1], "acceleration", "χ acceleration [-]")):
             m, s = ds[f"mean_amplification_{q}"].values, ds[f"std_amplification_{q}"].values
-            ax.plot(v, m, "o-", ms=2.5, color="C1", label="mean χ")
-            ax.fill_between(v, m - s, m + s, color="C1", alpha=0.2, lw=0, label="mean ± std")
-            if f"chi_sls_{q}" in ds:
+            n = ds.sizes["profile"]
+            ax.plot(v, m, "o-", ms=2.5, color="C1", label="mean χ" if n > 1 else "χ (one profile)")
+            # A statistic that is not estimable (NaN everywhere) gets no legend entry that
+            # would suggest it was drawn.
+            if np.isfinite(s).any():
+                ax.fill_between(v, m - s, m + s, color="C1", alpha=0.2, lw=0, label="mean ± std")
+            if f"chi_sls_{q}" in ds and np.isfinite(ds[f"chi_sls_{q}"].values).any():
                 pf = ds[f"chi_sls_{q}"].attrs.get("pf", 1e-3)
                 ax.plot(v, ds[f"chi_sls_{q}"].values, "-", color="C0",
                         label=f"χ_SLS (p_f = {pf:g})")
+            elif f"chi_sls_{q}" in ds:
+                ax.plot([], [], " ", label=f"χ_SLS not estimable ({n} profile{'s' * (n != 1)})")
             ax.plot(v, ec, "k--", lw=1.2, label="χ_EC = 1 + φ")
             ax.plot(v, ec2, "k:", lw=1.2, label="1 + φ/2")
             ax.axhline(1.0, color="0.5", lw=0.6)
             ax.set_ylabel(label)
-        axes[0].legend(loc="upper left", ncol=3)
+        # Above the axes: wherever the curves are, the legend never hides them.
+        axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=3, frameon=False)
         axes[1].set_xlabel("train speed v [m/s]")
         return save(fig, path)
 
