@@ -10,10 +10,18 @@ def test_stiffness_frequency_round_trip():
     b = Bridge(30.0, 9.47e5, 3.15, 0.01, 5)
     b2 = Bridge.from_stiffness(30.0, 9.47e5, b.bending_stiffness)
     assert b2.frequency == pytest.approx(3.15, rel=1e-12)
-    # Paper §2.2: EI = mu (2 pi f1)^2 (L / pi)^4
-    mu = 9.47e5 / 30
-    assert bending_stiffness(30.0, 9.47e5, 3.15) == pytest.approx(
-        mu * (2 * math.pi * 3.15) ** 2 * (30 / math.pi) ** 4, rel=1e-14)
+    # An independent computation: the first eigenvalue of the beam equation
+    # EI w^(4) = omega^2 mu w, simply supported, by finite differences (w = w" = 0 at the
+    # supports, so the fourth difference is the square of the Dirichlet second
+    # difference); the O(h^2) error is 0.0004 % at 800 intervals.
+    L, mu = 30.0, 9.47e5 / 30.0
+    n = 800
+    h = L / n
+    d2 = (np.diag(-2.0 * np.ones(n - 1)) + np.diag(np.ones(n - 2), 1)
+          + np.diag(np.ones(n - 2), -1)) / h**2
+    lam = np.linalg.eigvalsh(d2 @ d2)[0]
+    f1 = math.sqrt(bending_stiffness(L, 9.47e5, 3.15) / mu * lam) / (2 * math.pi)
+    assert f1 == pytest.approx(3.15, rel=2e-5)
 
 
 def test_modes_follow_n_squared_and_modal_mass():

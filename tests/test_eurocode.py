@@ -28,12 +28,14 @@ def test_lower_frequency_limit():
 
 
 def test_table_6_6_damping():
-    assert float(damping_lower_limit(10.0, "steel")) == pytest.approx((0.5 + 0.125 * 10) / 100)
-    assert float(damping_lower_limit(25.0, "prestressed")) == pytest.approx(0.01)
-    assert float(damping_lower_limit(15.0, "reinforced")) == pytest.approx((1.5 + 0.35) / 100)
+    # EN 1991-2 Table 6.6, values worked by hand: steel, L = 10 m: 0.5 + 0.125 x 10 =
+    # 1.75 %; prestressed, L >= 20 m: 1.0 %; reinforced, L = 15 m: 1.5 + 0.07 x 5 = 1.85 %.
+    assert float(damping_lower_limit(10.0, "steel")) == pytest.approx(0.0175, rel=1e-12)
+    assert float(damping_lower_limit(25.0, "prestressed")) == pytest.approx(0.01, rel=1e-12)
+    assert float(damping_lower_limit(15.0, "reinforced")) == pytest.approx(0.0185, rel=1e-12)
     assert float(additional_damping(35.0)) == 0.0
-    assert float(additional_damping(10.0)) == pytest.approx(
-        (0.187 - 0.064) / (1 - 0.441 - 0.44 + 0.255) / 100)
+    # EN 1991-2 eq. (6.13) at L = 10 m by hand: 0.123 / 0.374 = 0.328877 %.
+    assert float(additional_damping(10.0)) == pytest.approx(0.00328877, rel=1e-5)
 
 
 def test_phi_and_chi_ec():

@@ -165,4 +165,6 @@ def test_unmutated_documents_are_valid(tmp_path):
     assert len(load_train(tmp_path / "t.toml").vehicles) == 4
     (tmp_path / "s.toml").write_text(_text(STUDY))
     assert load_study(tmp_path / "s.toml").n_systems == 4
-    assert tomllib.loads(_text(RUN))["bridge"]["span"] == 30.0
+    # The serializer the fuzzers use writes the documents faithfully.
+    for doc in (RUN, TRAIN, STUDY):
+        assert tomllib.loads(_text(doc)) == doc

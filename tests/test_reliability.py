@@ -468,3 +468,11 @@ def test_diverging_run_names_the_implausible_input(tmp_path):
     assert code == 2
     assert "diverged" in text and "implausible input: irregularity.amplitude" in text
     assert not (tmp_path / "o").exists()
+
+
+def test_importing_plots_keeps_the_users_backend():
+    code = ("import matplotlib; import railbridge.plots; "
+            "print(matplotlib.get_backend())")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "MPLBACKEND": "svg"}, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip().lower() == "svg", res.stderr

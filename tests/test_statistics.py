@@ -98,16 +98,20 @@ def test_chi_square_p_values_uniform_under_the_null():
 
 def test_chi_sls_hand_values():
     # Paper eqs. (19)-(21): normal mu + 3.0902 sigma; log-normal exp(m + 3.0902 s).
-    assert chi_sls_normal(1.02, 0.05) == pytest.approx(1.02 + 3.0902 * 0.05, abs=1e-4)
-    mu, sd = 2.0, 0.6
-    s2 = np.log(1 + (sd / mu) ** 2)
-    m = np.log(mu / np.sqrt(1 + (sd / mu) ** 2))
-    assert chi_sls_lognormal(mu, sd) == pytest.approx(np.exp(m + np.sqrt(s2) * 3.0902), rel=1e-4)
-    # Hand value: cv = 0.3, s = 0.29356, m = 0.65006 -> exp(0.65006 + 0.90716) = 4.7457
-    assert chi_sls_lognormal(2.0, 0.6) == pytest.approx(4.7457, rel=1e-4)
-    # The log-normal quantile agrees with scipy's for the matched distribution.
-    dist = scipy.stats.lognorm(np.sqrt(s2), scale=np.exp(m))
-    assert chi_sls_lognormal(mu, sd) == pytest.approx(dist.isf(1e-3), rel=1e-9)
+    # Independent values, not the implementation's formula: the 1e-3 upper quantile of the
+    # normal distribution is 3.090232 standard deviations above the mean (any table);
+    # 1.02 + 3.090232 * 0.05 = 1.1745116.
+    assert chi_sls_normal(1.02, 0.05) == pytest.approx(1.1745116, rel=1e-7)
+    # Log-normal by hand: cv = 0.3, s^2 = ln 1.09 = 0.0861777, s = 0.2935604,
+    # m = ln 2 - s^2 / 2 = 0.6500583, exp(m + 3.090232 s) = exp(1.5572281) = 4.745649.
+    assert chi_sls_lognormal(2.0, 0.6) == pytest.approx(4.745649, rel=1e-6)
+    # A different computation: the 1e-3 quantile of samples of a log-normal with that mean
+    # and std (Monte Carlo, 4e6 draws: the quantile's standard error is about 0.2 %).
+    rng = np.random.default_rng(1)
+    s = np.sqrt(np.log(1.09))
+    draws = rng.lognormal(np.log(2.0) - s**2 / 2, s, 4_000_000)
+    assert draws.mean() == pytest.approx(2.0, rel=2e-3) and draws.std() == pytest.approx(0.6, rel=5e-3)
+    assert chi_sls_lognormal(2.0, 0.6) == pytest.approx(np.quantile(draws, 1 - 1e-3), rel=0.01)
 
 
 def test_gev_fit_on_badly_scaled_data():
@@ -116,7 +120,12 @@ def test_gev_fit_on_badly_scaled_data():
     x = scipy.stats.genextreme.rvs(0.1, loc=5e-3, scale=1e-4, size=(1, 1000), random_state=rng)
     f = fit_distributions(_peaks(x))
     c, loc, scale = f.params.sel(distribution="gev").values[0]
-    assert (c, loc, scale) == pytest.approx((0.1, 5e-3, 1e-4), rel=0.1, abs=0.05)
+    # Tolerances are about three standard errors at n = 1000: 0.025 in c (absolute, c is
+    # near 0), 1.1 scale / sqrt(n) = 0.07 % of loc, 2.5 % of scale. Each is pinned on its
+    # own scale: an absolute 0.05 could not fail for values of 5e-3 and 1e-4.
+    assert c == pytest.approx(0.1, abs=0.075)
+    assert loc == pytest.approx(5e-3, rel=2e-3)
+    assert scale == pytest.approx(1e-4, rel=0.08)
     assert bool(f.accepted.sel(distribution="gev")[0])
 
 

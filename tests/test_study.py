@@ -67,8 +67,6 @@ def test_same_store_for_1_and_2_workers_and_task_sizes(tmp_path):
     _assert_same_store(a, b)
     assert a.attrs["study"] == b.attrs["study"] and int(a.attrs["complete"]) == 1
     assert np.isfinite(a.chi_sls_acceleration.values).all()
-    # The same profiles serve every system: deflection peaks at each speed are in the
-    # same order across spans only by chance, but the stored seed rule is recorded.
     assert "SeedSequence" in a.attrs["seeds"]
     # Resuming a complete store runs nothing.
     s3 = run_study(TINY, tmp_path / "w1.zarr", workers=1)
@@ -175,3 +173,26 @@ def test_quick_preset_end_to_end_cli(tmp_path):
                  "fig17_chi_sls_vs_chi_ec.png", "fig08_09_required_profiles.png",
                  "fig15_chi_sls_acceleration_speed_limits.png", "fig10_confidence_bounds.png"):
         assert (tmp_path / "fig" / name).is_file(), name
+
+
+def test_common_random_numbers_across_systems(monkeypatch):
+    """Every system of one rail quality sees the same profiles; another quality others."""
+    import railbridge.study as study_mod
+
+    seen = []
+
+    def capture(bridge, train, speeds, profiles, **kwargs):
+        seen.append(profiles.phase.copy())
+        raise RuntimeError("captured")  # the profiles are all this test needs
+
+    monkeypatch.setattr(study_mod, "simulate", capture)
+    by_quality: dict[float, list] = {}
+    for system in study_mod.systems(TINY):
+        with pytest.raises(RuntimeError, match="captured"):
+            study_mod.run_system(TINY, system)
+        by_quality.setdefault(system.quality, []).append((system.bridge(TINY.modes).span, seen[-1]))
+    assert sorted(by_quality) == [0.5, 1.0]
+    for runs in by_quality.values():
+        assert sorted(span for span, _ in runs) == [15.0, 25.0]
+        np.testing.assert_array_equal(runs[0][1], runs[1][1])  # identical random phases
+    assert not np.array_equal(by_quality[0.5][0][1], by_quality[1.0][0][1])  # independent streams

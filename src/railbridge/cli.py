@@ -10,7 +10,7 @@ import sys
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import numpy as np
 import typer
@@ -21,6 +21,9 @@ from rich.table import Table
 
 from . import __version__
 from .errors import InputError, NumericalError
+
+# The command line only writes figure files: no GUI backend, whatever the environment.
+os.environ.setdefault("MPLBACKEND", "Agg")
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Train–bridge interaction with random rail irregularities.")
@@ -34,7 +37,8 @@ console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str) -> NoReturn:
+    """Print one error line and exit with status 2."""
     err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
@@ -532,7 +536,6 @@ def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or
         train = load_train(name) if name.endswith(".toml") else get_train(name)
     except InputError as exc:
         _fail(str(exc))
-        return
     console.print(f"[bold]{train.name}[/]: {train.description}")
     console.print(f"length {train.length:.2f} m, {train.axle_positions.size} axles, "
                   f"total static load {train.axle_loads.sum() / 1e3:.1f} kN")
@@ -626,7 +629,6 @@ def study_run(
                               progress=lambda d, t: bar.update(task, completed=d, total=t))
         except (ValueError, StoreLockedError, OSError) as exc:
             _fail(str(exc).splitlines()[0])
-            return
     if stats.get("failed"):
         first = stats.get("errors", ["?"])[0].splitlines()[0]
         err_console.print(f"[bold red]error:[/] {escape(str(store))}: {stats['failed']} system(s) "
@@ -674,7 +676,6 @@ def study_verify_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
         res = verify_store(store)
     except (ValueError, KeyError, OSError) as exc:
         _fail(f"{store}: {str(exc).splitlines()[0]}")
-        return
     for p in res["problems"]:
         err_console.print(f"problem: {escape(p)}", highlight=False, soft_wrap=True)
     if res["problems"]:

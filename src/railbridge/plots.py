@@ -1,4 +1,9 @@
-"""Figures in one consistent style (``railbridge.mplstyle`` shipped in the package)."""
+"""Figures in one consistent style (``railbridge.mplstyle`` shipped in the package).
+
+Importing this module leaves matplotlib's backend alone, so interactive users keep
+theirs; the command line selects the non-interactive Agg backend itself. Every figure
+is closed after it is saved.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +12,12 @@ from importlib import resources
 from pathlib import Path
 
 import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import xarray as xr
+from matplotlib.collections import LineCollection
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import xarray as xr  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-
-from .statistics import response_statistics  # noqa: E402
+from .statistics import response_statistics
 
 __all__ = ["style", "plot_spectra", "plot_profiles", "plot_amplification", "plot_bootstrap_histograms",
            "plot_convergence", "plot_fit_histograms", "save"]
