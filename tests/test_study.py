@@ -23,6 +23,7 @@ from railbridge.study import (
     acquire_lock,
     run_study,
     study_status,
+    verify_store,
 )
 
 TINY = StudySpec(name="tiny", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
@@ -196,3 +197,17 @@ def test_common_random_numbers_across_systems(monkeypatch):
         assert sorted(span for span, _ in runs) == [15.0, 25.0]
         np.testing.assert_array_equal(runs[0][1], runs[1][1])  # identical random phases
     assert not np.array_equal(by_quality[0.5][0][1], by_quality[1.0][0][1])  # independent streams
+
+
+def test_complete_store_opens_without_a_warning(tmp_path):
+    import warnings
+
+    spec = StudySpec(name="one", spans=(20.0,), n_frequencies=1, n_masses=1, damping=("steel",),
+                     qualities=(1.0,), speeds=(60.0,), profiles=20, harmonics=50, resamples=50,
+                     train="railjet")
+    run_study(spec, tmp_path / "s.zarr", workers=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds = xr.open_zarr(tmp_path / "s.zarr")
+    assert int(ds.attrs["complete"]) == 1 and int(ds.done.sum()) == 1
+    assert verify_store(tmp_path / "s.zarr")["problems"] == []

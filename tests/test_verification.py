@@ -218,3 +218,28 @@ def test_parabola_refinement_of_a_sampled_sine():
         worst = max(worst, abs(parabola_peak(t[k - 1], y[k - 1], t[k], y[k], t[k + 1], y[k + 1]) - 1))
     assert worst < 4e-3
     assert parabola_peak(0.0, 1.0, 1.0, 0.5, 2.0, 2.0) == 0.5  # not a local maximum: unchanged
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("span", [10.0, 15.0, 20.0, 30.0])
+def test_whole_accuracy_grid(railjet, span):
+    """Speed II's accuracy target on its whole grid (slow: ``pytest -m slow``, about 10 min
+    per span on 2 cores): spans x the EN 1991-2 frequency bounds x 20-90 m/s x 20 poor-rail
+    profiles, every single peak within 0.5 % of Newmark at a quarter of its former step."""
+    from railbridge.bridge import Bridge
+    from railbridge.eurocode import frequency_lower, frequency_upper
+    from railbridge.irregularity import german_spectrum, harmonic_profiles
+    from railbridge.system import resolved_frequency
+
+    prof = harmonic_profiles(german_spectrum(1.0), 20, seed=2019)
+    speeds = [float(v) for v in range(20, 91, 10)]
+    for frequency in (float(frequency_lower(span)), float(frequency_upper(span))):
+        bridge = Bridge(span, 2e4 * span, frequency, 0.005, 5)
+        auto = simulate(bridge, railjet, speeds, prof)
+        for k, v in enumerate(speeds):
+            f_max = resolved_frequency(bridge, railjet, v, 2.0, "newmark")
+            ref = simulate(bridge, railjet, [v], prof, integrator="newmark",
+                           time_step=1 / (200 * f_max))
+            for name in ("peak_deflection", "peak_acceleration"):
+                np.testing.assert_allclose(auto[name].values[k], ref[name].values[0], rtol=5e-3,
+                                           err_msg=f"{name}, f1 = {frequency:g} Hz, v = {v:g}")

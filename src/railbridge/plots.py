@@ -214,12 +214,6 @@ def plot_fit_histograms(ds: xr.Dataset, fits: dict, speeds: list[float], path: s
 # Study figures (paper §3.3-§4)
 
 
-def _grid_axes(ds: xr.Dataset):
-    spans = ds.span.values
-    nf = ds.sizes["frequency"]
-    return spans, nf
-
-
 def _heat(ax, spans, fvals, z, label, fig, cmap="viridis"):
     # x: span, y: frequency value (differs by span): draw cells per span column.
     nf = fvals.shape[1]

@@ -26,7 +26,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -217,7 +217,6 @@ class StudySpec:
     task_systems: int = 1
     store_peaks: bool = True
     description: str = ""
-    extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         # Refused here, when the study is defined, rather than by a worker hours into a run.
@@ -832,6 +831,12 @@ def _mark_complete(path: Path) -> None:
     complete = int(ds["done"].values.all())
     root = zarr.open_group(str(path), mode="r+")
     root.attrs["complete"] = complete
+    if complete:
+        # A finished store is not written again: consolidated metadata let a plain
+        # ``xr.open_zarr(store)`` open it in one read and without a warning.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # zarr v3's note on the v2 format
+            zarr.consolidate_metadata(str(path))
 
 
 def _label(ds: xr.Dataset, idx: tuple[int, ...]) -> str:
