@@ -476,3 +476,15 @@ def test_importing_plots_keeps_the_users_backend():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ, "MPLBACKEND": "svg"}, timeout=120)
     assert res.returncode == 0 and res.stdout.strip().lower() == "svg", res.stderr
+
+
+def test_units_in_messages_come_from_the_field(tmp_path):
+    # One key name, two units: the bridge's damping is a ratio, a sprung mass's N s/m.
+    (tmp_path / "c.toml").write_text("[bridge]\ndamping = 2.0\n")
+    code, text = main("check", tmp_path / "c.toml")
+    assert code == 2 and one_error_line(text).endswith("[ratio, 0.01 = 1 %]")
+    (tmp_path / "t.toml").write_text('name = "t"\n[[vehicles]]\nkind = "sprung-mass"\n'
+                                     "length = 5.0\naxles = [2.0]\nmass = 5750.0\n"
+                                     "stiffness = 1.6e6\ndamping = -3.0\n")
+    code, text = main("trains", "show", tmp_path / "t.toml")
+    assert code == 2 and one_error_line(text).endswith("[N s/m]")

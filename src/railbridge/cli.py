@@ -66,7 +66,7 @@ def run(
 ) -> None:
     """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
     statistics.csv, config.toml and figures in OUTDIR."""
-    from .config import build_run, load_config, run_cost
+    from .config import CONFIG_KEYS, build_run, load_config, run_cost
     from .irregularity import Spectrum
     from .outputs import check_outdir, output_lock, write_run
     from .simulate import RailbridgeWarning, plausibility
@@ -118,7 +118,7 @@ def run(
         hints = plausibility(bridge, train, speeds) + [n for n in notes if "amplitude" in n]
         _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
     except InputError as exc:
-        _fail(str(exc.located(config)))
+        _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
     except OSError as exc:
         _fail(f"-o {outdir}: cannot write the results ({exc.strerror or exc})")
     finally:
@@ -715,7 +715,7 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
     Checks everything ``run`` checks before its first time step, including the memory
     and time the run needs, and prints the warnings ``run`` would print.
     """
-    from .config import build_run, load_config, run_cost
+    from .config import CONFIG_KEYS, build_run, load_config, run_cost
     from .irregularity import Spectrum
     from .simulate import plausibility, time_steps
 
@@ -730,7 +730,7 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
             for note in plausibility(bridge, train, speeds):
                 warnings.warn(note, UserWarning, stacklevel=1)
         except InputError as exc:
-            _fail(str(exc.located(config)))
+            _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
     for note in _warn_lines(caught):
         console.print(f"warning: {escape(note)}", highlight=False)
     console.print(f"{config or 'default configuration'}: ok (estimated {_estimate_text(cost)})")

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import InputError, format_validation_error, model_keys
+from .errors import InputError, Unit, format_validation_error, model_keys
 from .system import DEFAULT_INTEGRATOR
 from .tomlfile import read_toml
 
@@ -58,9 +58,9 @@ class _Strict(BaseModel):
 class SpeedRange(_Strict):
     """``speeds = {start, stop, step}``: an inclusive range [m/s]."""
 
-    start: Speed
-    stop: Speed
-    step: Pos
+    start: Annotated[Speed, Unit("m/s")]
+    stop: Annotated[Speed, Unit("m/s")]
+    step: Annotated[Pos, Unit("m/s")]
 
     @model_validator(mode="after")
     def _ordered(self) -> SpeedRange:
@@ -83,11 +83,11 @@ class SpeedRange(_Strict):
 class BridgeConfig(_Strict):
     """``[bridge]``: span [m], mass [kg], frequency [Hz], damping [-], modes."""
 
-    span: Span = 30.0
-    mass: Pos = 9.47e5
-    frequency: Frequency = 3.15
-    damping: Annotated[float, Field(ge=0, lt=1)] = 0.01
-    modes: Annotated[int, Field(ge=1, le=50)] = 5
+    span: Annotated[Span, Unit("m")] = 30.0
+    mass: Annotated[Pos, Unit("kg")] = 9.47e5
+    frequency: Annotated[Frequency, Unit("Hz")] = 3.15
+    damping: Annotated[float, Field(ge=0, lt=1), Unit("ratio, 0.01 = 1 %")] = 0.01
+    modes: Annotated[int, Field(ge=1, le=50), Unit("count")] = 5
 
 
 class TrainConfig(_Strict):
@@ -108,10 +108,10 @@ class IrregularityConfig(_Strict):
     """``[irregularity]``: spectrum and sampling of the random profiles."""
 
     psd: Literal["german", "fra", "none"] = "german"
-    quality: float | None = None
-    amplitude: float | None = None
-    harmonics: Annotated[int, Field(ge=1, le=100000)] = 1000
-    wavelengths: tuple[Wavelength, Wavelength] | None = None
+    quality: Annotated[float | None, Unit("a in [0, 1] or FRA class")] = None
+    amplitude: Annotated[float | None, Unit("scale factor")] = None
+    harmonics: Annotated[int, Field(ge=1, le=100000), Unit("count")] = 1000
+    wavelengths: Annotated[tuple[Wavelength, Wavelength] | None, Unit("m")] = None
     profile_file: str | None = None
     interpolation: Literal["linear", "cubic"] = "cubic"
 
@@ -119,7 +119,7 @@ class IrregularityConfig(_Strict):
     @classmethod
     def _ordered(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
         if v is not None and not v[0] < v[1]:
-            raise ValueError("wavelengths must be [shortest, longest] with shortest < longest [m]")
+            raise ValueError("wavelengths must be [shortest, longest] with shortest < longest")
         return v
 
     @model_validator(mode="after")
@@ -136,19 +136,19 @@ class IrregularityConfig(_Strict):
 class AnalysisConfig(_Strict):
     """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
 
-    speeds: SpeedRange | Annotated[list[Speed], Field(min_length=1)] = SpeedRange(
+    speeds: Annotated[SpeedRange | Annotated[list[Speed], Field(min_length=1)], Unit("m/s")] = SpeedRange(
         start=10.0, stop=90.0, step=1.0)
-    profiles: Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"] = 150
-    max_profiles: Annotated[int, Field(ge=4, le=1_000_000)] = 1000
-    batch_profiles: Annotated[int, Field(ge=4, le=100_000)] = 50
-    criterion: Annotated[float, Field(gt=0, lt=1)] = 0.01
-    seed: Annotated[int, Field(ge=0)] = 2019
-    time_step: Literal["auto"] | Pos = "auto"
-    steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
+    profiles: Annotated[Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"], Unit("count")] = 150
+    max_profiles: Annotated[int, Field(ge=4, le=1_000_000), Unit("count")] = 1000
+    batch_profiles: Annotated[int, Field(ge=4, le=100_000), Unit("count")] = 50
+    criterion: Annotated[float, Field(gt=0, lt=1), Unit("relative slope, 0.01 = 1 %")] = 0.01
+    seed: Annotated[int, Field(ge=0), Unit("integer >= 0")] = 2019
+    time_step: Annotated[Literal["auto"] | Pos, Unit("s or 'auto'")] = "auto"
+    steps_per_period: Annotated[Annotated[int, Field(ge=4, le=10000)] | None, Unit("count")] = None
     integrator: Literal["newmark", "exact-modal"] = DEFAULT_INTEGRATOR
-    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False)] = 10.0
-    free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False)] = 1.0
-    points: Annotated[int, Field(ge=3, le=10001)] = 61
+    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False), Unit("m")] = 10.0
+    free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False), Unit("s")] = 1.0
+    points: Annotated[int, Field(ge=3, le=10001), Unit("count")] = 61
 
     @field_validator("speeds", mode="before")
     @classmethod
@@ -163,10 +163,10 @@ class AnalysisConfig(_Strict):
 class StatisticsConfig(_Strict):
     """``[statistics]``: exceedance probability, bootstrap resamples, deck limit [m/s^2]."""
 
-    pf: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
-    resamples: Annotated[int, Field(ge=10, le=100_000)] = 5000
-    acceleration_limit: Pos = 3.5
-    significance: Annotated[float, Field(gt=0, lt=1)] = 0.05
+    pf: Annotated[float, Field(gt=0, lt=0.5), Unit("probability")] = 1e-3
+    resamples: Annotated[int, Field(ge=10, le=100_000), Unit("count")] = 5000
+    acceleration_limit: Annotated[Pos, Unit("m/s^2")] = 3.5
+    significance: Annotated[float, Field(gt=0, lt=1), Unit("probability")] = 0.05
 
 
 class RunConfig(_Strict):
@@ -210,7 +210,7 @@ def config_from_dict(data: dict, source: str = "config") -> RunConfig:
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
-        raise InputError(format_validation_error(exc, _KEYS), source) from None
+        raise InputError(format_validation_error(exc, _KEYS, RunConfig), source) from None
 
 
 def load_config(path: str | Path | None) -> RunConfig:
@@ -232,7 +232,27 @@ def load_config(path: str | Path | None) -> RunConfig:
     return cfg.model_copy(update=updates) if updates else cfg
 
 
+#: Library arguments -> the run configuration's keys, for messages (InputError.keyed).
+CONFIG_KEYS = {
+    "time_step": "analysis.time_step", "wavelengths": "irregularity.wavelengths",
+    "track_class": "irregularity.quality", "path": "irregularity.profile_file",
+    "interpolation": "irregularity.interpolation", "name": "train.name",
+    "n_profiles": "analysis.profiles", "harmonics": "irregularity.harmonics",
+}
+
+
 def build_run(cfg: RunConfig):
+    """Objects for :func:`railbridge.simulate.simulate` from a validated config.
+
+    As :func:`_build_run`, with library errors renamed to the configuration's keys.
+    """
+    try:
+        return _build_run(cfg)
+    except InputError as exc:
+        raise exc.keyed(CONFIG_KEYS) from None
+
+
+def _build_run(cfg: RunConfig):
     """Objects for :func:`railbridge.simulate.simulate` from a validated config.
 
     Returns ``(bridge, train, profiles, speeds, kwargs)``; raises InputError
@@ -359,14 +379,16 @@ def _kwargs(cfg: RunConfig) -> dict:
 class GridConfig(_Strict):
     """``[grid]`` of a study: spans [m], frequencies, masses, damping laws, qualities."""
 
-    spans: Annotated[list[Span], Field(min_length=1)] | None = None
-    frequencies: Annotated[int, Field(ge=1, le=1000)] | list[Frequency] | None = None
-    masses: Annotated[int, Field(ge=1, le=1000)] | None = None
-    mass_per_length_min: tuple[float, float] | None = None
-    mass_per_length_max: tuple[float, float] | None = None
+    spans: Annotated[Annotated[list[Span], Field(min_length=1)] | None, Unit("m")] = None
+    frequencies: Annotated[Annotated[int, Field(ge=1, le=1000)] | list[Frequency] | None,
+                           Unit("Hz or count")] = None
+    masses: Annotated[Annotated[int, Field(ge=1, le=1000)] | None, Unit("count")] = None
+    mass_per_length_min: Annotated[tuple[float, float] | None, Unit("kg/m: a + b L")] = None
+    mass_per_length_max: Annotated[tuple[float, float] | None, Unit("kg/m: a + b L")] = None
     damping: list[Literal["steel", "prestressed", "reinforced"]] | None = Field(None, min_length=1)
     additional_damping: bool | None = None
-    qualities: list[Annotated[float, Field(ge=0, le=1)]] | None = Field(None, min_length=1)
+    qualities: Annotated[list[Annotated[float, Field(ge=0, le=1)]] | None,
+                         Unit("a in [0, 1]")] = Field(None, min_length=1)
 
     @field_validator("spans", mode="before")
     @classmethod
@@ -386,15 +408,15 @@ class GridConfig(_Strict):
 class StudyAnalysisConfig(_Strict):
     """``[analysis]`` of a study."""
 
-    speeds: SpeedRange | Annotated[list[Speed], Field(min_length=1)] | None = None
-    profiles: Annotated[int, Field(ge=2, le=1_000_000)] | None = None
-    seed: Annotated[int, Field(ge=0)] | None = None
-    modes: Annotated[int, Field(ge=1, le=50)] | None = None
-    steps_per_period: Annotated[int, Field(ge=4, le=10000)] | None = None
+    speeds: Annotated[SpeedRange | Annotated[list[Speed], Field(min_length=1)] | None, Unit("m/s")] = None
+    profiles: Annotated[Annotated[int, Field(ge=2, le=1_000_000)] | None, Unit("count")] = None
+    seed: Annotated[Annotated[int, Field(ge=0)] | None, Unit("integer >= 0")] = None
+    modes: Annotated[Annotated[int, Field(ge=1, le=50)] | None, Unit("count")] = None
+    steps_per_period: Annotated[Annotated[int, Field(ge=4, le=10000)] | None, Unit("count")] = None
     integrator: Literal["newmark", "exact-modal"] | None = None
-    approach: NonNeg | None = None
-    free_vibration: NonNeg | None = None
-    points: Annotated[int, Field(ge=3, le=10001)] | None = None
+    approach: Annotated[NonNeg | None, Unit("m")] = None
+    free_vibration: Annotated[NonNeg | None, Unit("s")] = None
+    points: Annotated[Annotated[int, Field(ge=3, le=10001)] | None, Unit("count")] = None
 
     @field_validator("speeds", mode="before")
     @classmethod
@@ -500,8 +522,8 @@ def load_study(name_or_path: str | Path):
     try:
         cfg = StudyConfig.model_validate(data)
     except ValidationError as exc:
-        raise InputError(format_validation_error(exc, _STUDY_KEYS), path) from None
+        raise InputError(format_validation_error(exc, _STUDY_KEYS, StudyConfig), path) from None
     try:
         return cfg.to_spec()
     except InputError as exc:
-        raise exc.located(path) from None
+        raise exc.keyed(CONFIG_KEYS).located(path) from None

@@ -4,54 +4,92 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import get_args
 
-__all__ = ["InputError", "NumericalError", "format_validation_error", "model_keys"]
+__all__ = ["InputError", "NumericalError", "Unit", "format_validation_error", "model_keys", "unit_of"]
 
 
 class InputError(ValueError):
     """Bad input: the message is one line naming the file, the key and the problem.
 
-    ``source`` is the file the input came from; code that reads a key without
-    knowing its file raises without one, and the caller who knows the file adds it
-    with :meth:`located`.
+    ``source`` is the file the input came from, ``key`` the argument or key the problem
+    is about. A library function names its own Python argument (``key="wavelengths"``);
+    the configuration layer, which knows where that argument came from, renames it to
+    the TOML key with :meth:`keyed` (``irregularity.wavelengths``) and adds the file with
+    :meth:`located`.
     """
 
-    def __init__(self, message: str, source: str | None = None) -> None:
+    def __init__(self, message: str, source: str | None = None, key: str | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.source = str(source) if source is not None else None
+        self.key = key
 
     def __str__(self) -> str:
-        return f"{self.source}: {self.message}" if self.source else self.message
+        return ": ".join(p for p in (self.source, self.key, self.message) if p)
 
     def located(self, source: object | None) -> InputError:
         """The same error attributed to ``source`` unless it already names a file."""
         if self.source or source is None:
             return self
-        return InputError(self.message, str(source))
+        return InputError(self.message, str(source), self.key)
+
+    def keyed(self, keys: dict[str, str]) -> InputError:
+        """The same error with its argument renamed by ``keys`` (argument -> input key)."""
+        if self.key not in keys:
+            return self
+        return InputError(self.message, self.source, keys[self.key])
 
 
 class NumericalError(RuntimeError):
     """The integration went wrong (non-finite or diverging); the message names system and speed."""
 
 
-#: Units of the input keys, named in every message about them.
-UNITS = {
-    "span": "m", "mass": "kg", "frequency": "Hz", "damping": "ratio, 0.01 = 1 %", "modes": "count",
-    "length": "m", "axles": "m from the vehicle front", "loads": "N", "stiffness": "N/m",
-    "wheel_mass": "kg", "front_overhang": "m", "pivot_distance": "m", "wheelbase": "m",
-    "body_mass": "kg", "body_pitch_inertia": "kg m^2", "bogie_mass": "kg",
-    "bogie_pitch_inertia": "kg m^2", "wheelset_mass": "kg", "primary_stiffness": "N/m",
-    "primary_damping": "N s/m", "secondary_stiffness": "N/m", "secondary_damping": "N s/m",
-    "speeds": "m/s", "profiles": "count", "time_step": "s or 'auto'", "approach": "m",
-    "free_vibration": "s", "points": "count", "wavelengths": "m", "quality": "a in [0, 1] or FRA class",
-    "amplitude": "scale factor", "harmonics": "count", "spans": "m", "frequencies": "Hz or count",
-    "masses": "count", "mass_per_length_min": "kg/m: a + b L", "mass_per_length_max": "kg/m: a + b L",
-    "qualities": "a in [0, 1]", "pf": "probability", "resamples": "count",
-    "acceleration_limit": "m/s^2", "seed": "integer >= 0", "count": "count",
-    "steps_per_period": "count", "max_profiles": "count", "batch_profiles": "count",
-    "criterion": "relative slope, 0.01 = 1 %", "significance": "probability",
-}
+@dataclass(frozen=True)
+class Unit:
+    """The unit of an input field, kept with the field: ``Annotated[float, Unit("m")]``.
+
+    :func:`format_validation_error` names it in every message about that field.
+    """
+
+    symbol: str
+
+
+def _annotation_models(annotation: object) -> list[type]:
+    """The pydantic models an annotation refers to (through Optional, list, Union)."""
+    if isinstance(annotation, type) and hasattr(annotation, "model_fields"):
+        return [annotation]
+    out: list[type] = []
+    for arg in get_args(annotation):
+        out += _annotation_models(arg)
+    return out
+
+
+def unit_of(model: type | None, loc: tuple) -> str | None:
+    """The :class:`Unit` of the field at ``loc`` (a pydantic error location) in ``model``.
+
+    Walks the location through nested models; a union tag in the location (a
+    vehicle's ``kind``) selects the member whose ``kind`` literal it names.
+    """
+    unit = None
+    candidates = [model] if model is not None else []
+    for part in loc:
+        if not isinstance(part, str) or not candidates:
+            continue
+        chosen = [m for m in candidates if part in m.model_fields]
+        if not chosen:  # a discriminator tag, or a type name pydantic put in the location
+            tagged = [m for m in candidates if "kind" in m.model_fields
+                      and part in get_args(m.model_fields["kind"].annotation)]
+            candidates = tagged or candidates
+            continue
+        info = chosen[0].model_fields[part]
+        units = [m for m in info.metadata if isinstance(m, Unit)]
+        for arg in get_args(info.annotation):  # Annotated list items carry theirs inside
+            units += [m for m in getattr(arg, "__metadata__", ()) if isinstance(m, Unit)]
+        unit = units[0].symbol if units else None
+        candidates = _annotation_models(info.annotation)
+    return unit
 
 
 _TYPE_NAMES = {"int", "float", "str", "bool", "tuple", "list", "dict", "none", "literal"}
@@ -62,10 +100,12 @@ def _suggest(key: str, choices: Iterable[str]) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def format_validation_error(exc: object, known_keys: Iterable[str] = ()) -> str:
+def format_validation_error(exc: object, known_keys: Iterable[str] = (),
+                            model: type | None = None) -> str:
     """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
-    ``known_keys`` feeds the "did you mean" suggestion for unknown keys.
+    ``known_keys`` feeds the "did you mean" suggestion for unknown keys; the unit is the
+    :class:`Unit` of the field in ``model`` (the validated model).
     """
     errors = exc.errors()  # type: ignore[attr-defined]
     # A union (a speed list or a {start, stop, step} table) reports one error per member;
@@ -84,9 +124,9 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = ()) -> str:
         msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)
     elif err["type"] != "missing" and "input" in err and not isinstance(err["input"], dict):
         msg = f"{msg} (got {err['input']!r})"
-    named = [p for p in err["loc"] if isinstance(p, str) and p in UNITS]
-    if named and err["type"] != "extra_forbidden" and not msg.endswith(f"[{UNITS[named[-1]]}]"):
-        msg = f"{msg} [{UNITS[named[-1]]}]"
+    unit = unit_of(model, tuple(err["loc"]))
+    if unit and err["type"] != "extra_forbidden" and not msg.endswith(f"[{unit}]"):
+        msg = f"{msg} [{unit}]"
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{loc}: {msg}{more}".replace("\n", " ")
 

@@ -99,7 +99,7 @@ def fra_psd(omega: np.ndarray, track_class: int = 6) -> np.ndarray:
         One-sided PSD [m^2 / (rad/m)], variance factor 1.
     """
     if track_class not in FRA_AV_CM2:
-        raise InputError(f"irregularity.quality: FRA class must be 1..6, got {track_class!r}")
+        raise InputError(f"FRA class must be 1..6, got {track_class!r}", key="track_class")
     omega = np.asarray(omega, float)
     av = FRA_AV_CM2[track_class] * 1e-4  # cm^2 rad/m -> m^2 rad/m
     return FRA_K * av * FRA_OMEGA_C**2 / (omega**2 * (omega**2 + FRA_OMEGA_C**2))
@@ -157,7 +157,7 @@ def fra_spectrum(track_class: int = 6,
 def _check_band(wavelengths: tuple[float, float]) -> tuple[float, float]:
     lo, hi = (float(w) for w in wavelengths)
     if not (0 < lo < hi and math.isfinite(hi)):
-        raise InputError(f"irregularity.wavelengths: need 0 < shortest < longest [m], got {wavelengths}")
+        raise InputError(f"need 0 < shortest < longest [m], got {wavelengths}", key="wavelengths")
     return lo, hi
 
 
@@ -278,7 +278,7 @@ def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = 1000
     HarmonicProfiles
     """
     if n_profiles < 0 or harmonics < 1:
-        raise InputError("irregularity: need profiles >= 0 and harmonics >= 1")
+        raise InputError("need n_profiles >= 0 and harmonics >= 1", key="n_profiles")
     om_lo, om_hi = spectrum.band
     omega = np.linspace(om_lo, om_hi, harmonics)
     d_omega = (om_hi - om_lo) / (harmonics - 1) if harmonics > 1 else om_hi - om_lo
@@ -336,23 +336,23 @@ def read_profile_csv(path: str | Path, interpolation: str = "cubic") -> Tabulate
     """Read a profile CSV with columns ``x [m], r [m]`` (a header line is allowed)."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"irregularity.profile_file: file not found: {path}")
+        raise InputError(f"file not found: {path}", key="path")
     try:
         data = np.genfromtxt(path, delimiter=",", comments="#", dtype=float)
     except ValueError as exc:
-        raise InputError(f"irregularity.profile_file: {path}: cannot read numbers ({exc})") from None
+        raise InputError(f"{path}: cannot read numbers ({exc})", key="path") from None
     data = np.atleast_2d(data)
     if data.ndim != 2 or data.shape[1] < 2:
-        raise InputError(f"irregularity.profile_file: {path}: need two columns x [m], r [m]")
+        raise InputError(f"{path}: need two columns x [m], r [m]", key="path")
     if np.isnan(data[0]).all():
         data = data[1:]
     x, r = data[:, 0], data[:, 1]
     if x.size < 2 or not np.all(np.isfinite(x)) or not np.all(np.isfinite(r)):
-        raise InputError(f"irregularity.profile_file: {path}: need >= 2 rows of finite numbers")
+        raise InputError(f"{path}: need >= 2 rows of finite numbers", key="path")
     if np.any(np.diff(x) <= 0):
-        raise InputError(f"irregularity.profile_file: {path}: x must be strictly increasing [m]")
+        raise InputError(f"{path}: x must be strictly increasing [m]", key="path")
     if interpolation not in ("linear", "cubic"):
-        raise InputError("irregularity.interpolation: must be 'linear' or 'cubic'")
+        raise InputError("must be 'linear' or 'cubic'", key="interpolation")
     return TabulatedProfile(x, r, interpolation)
 
 

@@ -302,9 +302,10 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
         n = 1.0 / (dt * f_max)
         if n < 4:
             raise InputError(
-                f"analysis.time_step: {dt:g} s gives {n:.2g} steps per period of the fastest "
+                f"{dt:g} s gives {n:.2g} steps per period of the fastest "
                 f"vibration ({f_max:.4g} Hz) at v = {v:g} m/s ({name}); need at least 4 "
-                f"(time_step = 'auto' gives {1 / (STEPS_PER_PERIOD[integrator] * f_max):.3g} s)")
+                f"(time_step = 'auto' gives {1 / (STEPS_PER_PERIOD[integrator] * f_max):.3g} s)",
+                key="time_step")
         if not auto and n < STEPS_PER_PERIOD[integrator] / 2:
             coarse.append((float(v), float(dt), n, f_max))
     if coarse:

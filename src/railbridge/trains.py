@@ -49,7 +49,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from .errors import InputError, _suggest, format_validation_error, model_keys
+from .errors import InputError, Unit, _suggest, format_validation_error, model_keys
 from .tomlfile import MAX_FILE_BYTES, read_toml
 from .vehicles import (
     AXLE_TOLERANCE,
@@ -110,23 +110,24 @@ def _zero_or_range(lo: float, hi: float) -> object:
 # of 1e-150 s in the solver.
 #: Vehicle length over buffers: a vehicle is longer than its wheels (0.9 m), and no
 #: longer than a whole train.
-Length = _range(0.1, MAX_TRAIN_LENGTH)
+Length = Annotated[_range(0.1, MAX_TRAIN_LENGTH), Unit("m")]
 #: Distances between bogie centres (Railjet 9.9 m, 19 m) and axles of a bogie (2.5 m,
 #: 3 m); the upper bound is the vehicle length, checked with the geometry.
-Distance = _range(0.1, MAX_TRAIN_LENGTH)
+Distance = Annotated[_range(0.1, MAX_TRAIN_LENGTH), Unit("m")]
 #: Body, bogie and sprung masses (Railjet 2.6 t .. 67 t; sprung-mass benchmarks 5.75 t).
-Mass = _range(1.0, 1e6)
+Mass = Annotated[_range(1.0, 1e6), Unit("kg")]
 #: Unsprung wheelset or wheel mass (Railjet 1.8 t); 0 = massless wheel.
-WheelMass = _zero_or_range(1.0, 1e5)
+WheelMass = Annotated[_zero_or_range(1.0, 1e5), Unit("kg")]
 #: Pitch moments of inertia (Railjet bogie 1476 kg m^2, body 2.1e6 kg m^2).
-Inertia = _range(1.0, 1e9)
+Inertia = Annotated[_range(1.0, 1e9), Unit("kg m^2")]
 #: Suspension stiffness (Railjet 0.86e6 .. 4.8e6 N/m; wheel-rail contact ~1e9 N/m).
-Stiffness = _range(1.0, 1e12)
+Stiffness = Annotated[_range(1.0, 1e12), Unit("N/m")]
 #: Suspension damping (Railjet 8e3 .. 9e4 N s/m); 0 = undamped benchmark.
-Damping = _zero_or_range(1.0, 1e10)
+Damping = Annotated[_zero_or_range(1.0, 1e10), Unit("N s/m")]
 #: Axle loads of moving forces (170 kN .. 250 kN in practice); 0 = unloaded axle.
-Load = _zero_or_range(1.0, 1e7)
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Load = Annotated[_zero_or_range(1.0, 1e7), Unit("N")]
+#: A position along the vehicle [m].
+Position = Annotated[float, Field(allow_inf_nan=False), Unit("m from the vehicle front")]
 
 
 def _spec_error(message: str) -> PydanticCustomError:
@@ -138,7 +139,7 @@ def _spec_error(message: str) -> PydanticCustomError:
 class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str = ""
-    count: Annotated[int, Field(ge=1)] = 1
+    count: Annotated[int, Field(ge=1), Unit("count")] = 1
     length: Length
 
     @property
@@ -190,7 +191,7 @@ class MovingForceSpec(_Spec):
     """
 
     kind: Literal["moving-force"]
-    axles: list[FiniteFloat] = Field(min_length=1, max_length=MAX_AXLES)
+    axles: list[Position] = Field(min_length=1, max_length=MAX_AXLES)
     loads: list[Load] = Field(min_length=1, max_length=MAX_AXLES)
 
     @property
@@ -214,7 +215,7 @@ class SprungMassSpec(_Spec):
     """``kind = "sprung-mass"``: mass [kg], stiffness [N/m], damping [N s/m]."""
 
     kind: Literal["sprung-mass"]
-    axles: list[FiniteFloat] = Field(min_length=1, max_length=1)
+    axles: list[Position] = Field(min_length=1, max_length=1)
     mass: Mass
     stiffness: Stiffness
     damping: Damping = 0.0
@@ -243,7 +244,7 @@ class RailVehicleSpec(_Spec):
     """
 
     kind: Literal["rail-vehicle"]
-    front_overhang: FiniteFloat
+    front_overhang: Position
     pivot_distance: Distance
     wheelbase: Distance
     body_mass: Mass
@@ -387,7 +388,7 @@ def train_from_dict(data: dict, source: str = "train") -> Train:
         spec = TrainSpec.model_validate(data)
     except ValidationError as exc:
         keys = model_keys(TrainSpec, MovingForceSpec, SprungMassSpec, RailVehicleSpec)
-        raise InputError(format_validation_error(exc, keys), source) from None
+        raise InputError(format_validation_error(exc, keys, TrainSpec), source) from None
     try:
         _check_size(spec)
     except InputError as exc:
@@ -470,6 +471,6 @@ def get_train(name: str) -> Train:
     files = resources.files("railbridge.data").joinpath("trains")
     path = files.joinpath(f"{key}.toml")
     if not path.is_file():
-        raise InputError(f"train.name: unknown train '{name}'{_suggest(key, builtin_trains())}; "
-                         f"built in: {', '.join(builtin_trains())}")
+        raise InputError(f"unknown train '{name}'{_suggest(key, builtin_trains())}; "
+                         f"built in: {', '.join(builtin_trains())}", key="name")
     return train_from_dict(tomllib.loads(path.read_text()), f"built-in train {key}")
