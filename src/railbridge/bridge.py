@@ -1,8 +1,7 @@
 """Simply supported Euler–Bernoulli beam bridge by modal superposition.
 
-Sign convention: the beam deflection ``w(x, t)`` is positive **downward**;
-``x`` runs from the entry support (``x = 0``) to the exit support (``x = L``)
-in the direction of travel.
+Signs and coordinates are those of ``docs/model.md`` ("Sign conventions", the one
+place they are defined): ``w`` positive downward, ``x = 0`` at the entry support.
 
 References
 ----------

@@ -1,9 +1,8 @@
 """Vertical rail irregularity profiles: spectra, random harmonic profiles, tabulated profiles.
 
-Sign convention: the irregularity ``r(x)`` is the vertical deviation of the rail
-surface from its ideal line, positive **downward** (a dip is positive), and
-``x`` is the distance along the track from the bridge entry [m], negative on
-the approach.
+``r(x)`` is the vertical deviation of the rail surface from its ideal line; its sign
+and ``x`` are those of ``docs/model.md`` ("Sign conventions", the one place they are
+defined): positive downward, ``x`` from the bridge entry [m].
 
 Spectra are one-sided in the spatial circular frequency ``Omega = 2 pi / lambda``
 [rad/m]. Each carries its own normalisation: the profile variance is

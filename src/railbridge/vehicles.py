@@ -3,9 +3,9 @@
 Every vehicle is reduced to the same linear form so the coupled solver treats
 them alike. Its degrees of freedom split into ``n`` *internal* ones (car body,
 bogies, a sprung mass) and one *wheel* displacement per axle. Displacements are
-measured from the vehicle's static equilibrium on a perfect rigid rail,
-vertical positive **downward**, pitch positive **nose down** (a point at
-distance ``e`` ahead of a body's centre moves down by ``z + e * theta``).
+measured from the vehicle's static equilibrium on a perfect rigid rail, with the
+signs of ``docs/model.md`` ("Sign conventions", the one place they are defined:
+vertical positive downward, pitch positive nose down).
 
 With that choice gravity drops out of the equations of motion and reappears
 only as the static axle loads ``S``::
