@@ -58,6 +58,7 @@ import numpy as np
 from .errors import NumericalError
 from .system import (
     CoupledSystem,
+    InitialState,
     WheelInput,
     bridge_coefficients,
     divergence_limit,
@@ -760,7 +761,7 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
     return 0, n_steps
 
 
-def integrate(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
+def integrate(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
               points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
     """Integrate all profiles of one speed with the compiled kernel.
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,6 +41,7 @@ from .trains import Train
 from .vehicles import natural_frequencies
 
 __all__ = [
+    "InitialState",
     "CoupledSystem",
     "WheelInput",
     "build_system",
@@ -361,9 +363,18 @@ def activation_steps(sys: CoupledSystem) -> np.ndarray:
     return np.clip(steps, 0, sys.n_steps)
 
 
+class InitialState(NamedTuple):
+    """The state the integrators start from (a tuple: ``u, v, a, start = state``)."""
+
+    u: np.ndarray  # (n_dof, P) displacements: bridge modes [m], then vehicle DOFs [m, rad]
+    v: np.ndarray  # (n_dof, P) velocities
+    a: np.ndarray  # (n_dof, P) accelerations
+    start: np.ndarray  # (V,) last step each vehicle spends on the approach (closed form)
+
+
 def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProfile | None,
                   excitation: WheelInput, reference: bool = True,
-                  skip_approach: bool = True) -> tuple[np.ndarray, ...]:
+                  skip_approach: bool = True) -> InitialState:
     """Start state ``(u, v, a, start_step)``; u, v, a have shape (n_dof, P).
 
     The bridge is at rest at t = 0 (no axle is on it yet). For harmonic profiles
@@ -416,7 +427,7 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
         mm, cc, kk = assemble(sys, 0.0)
         f = force(sys, 0.0, excitation)
         acc = np.linalg.solve(mm, f - cc @ vel - kk @ u)
-    return u, vel, acc, start
+    return InitialState(u, vel, acc, start)
 
 
 def assemble(sys: CoupledSystem, t: float, on: np.ndarray | None = None
@@ -477,7 +488,7 @@ def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray |
     return f
 
 
-def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: tuple[np.ndarray, ...],
+def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
                     points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
     """Plain dense integration (the reference path for the kernel).
 
