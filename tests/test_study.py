@@ -179,6 +179,7 @@ def test_quick_preset_end_to_end_cli(tmp_path):
 def test_common_random_numbers_across_systems(monkeypatch):
     """Every system of one rail quality sees the same profiles; another quality others."""
     import railbridge.study as study_mod
+    import railbridge.study.runner as runner_mod  # where run_system looks up simulate
 
     seen = []
 
@@ -186,7 +187,7 @@ def test_common_random_numbers_across_systems(monkeypatch):
         seen.append(profiles.phase.copy())
         raise RuntimeError("captured")  # the profiles are all this test needs
 
-    monkeypatch.setattr(study_mod, "simulate", capture)
+    monkeypatch.setattr(runner_mod, "simulate", capture)
     by_quality: dict[float, list] = {}
     for system in study_mod.systems(TINY):
         with pytest.raises(RuntimeError, match="captured"):

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import os
 import sys
 import tempfile
@@ -292,96 +290,37 @@ def bootstrap(
     With the run's seed and resamples (the defaults) the required profiles are the same
     numbers as in the run's summary.json and results.zarr.
     """
-    from .outputs import run_id_of
-    from .plots import plot_bootstrap_histograms, plot_convergence
-    from .statistics import (
-        MIN_BOOTSTRAP_PROFILES,
-        REQUIRED_PROFILES_DEFINITION,
-        SLOPE_LIMITS,
-        convergence,
-        json_ready,
-        not_estimable_reason,
-    )
-    from .statistics import bootstrap as run_bootstrap
+    from .outputs import bootstrap_report
+    from .statistics import MIN_BOOTSTRAP_PROFILES
 
     if quantity not in ("deflection", "acceleration"):
         _fail(f"--quantity: must be 'deflection' or 'acceleration', got {quantity!r}")
     ds, out = _open_results(results, outdir, MIN_BOOTSTRAP_PROFILES, "the bootstrap")
-    resamples = resamples or int(ds.attrs.get("resamples", 5000))
-    seed = int(ds.attrs.get("seed", 0)) if seed is None else seed
-    peaks = ds[f"peak_{quantity}"]
     if speed is not None and not (float(ds.speed.min()) - 1e-9 <= speed <= float(ds.speed.max()) + 1e-9):
         _fail(f"--speed: {speed:g} m/s is outside the results' speeds "
               f"{float(ds.speed.min()):g}-{float(ds.speed.max()):g} m/s")
-    meta = {"run_id": run_id_of(ds), "quantity": quantity, "resamples": resamples, "seed": seed,
-            "definition": REQUIRED_PROFILES_DEFINITION.replace(
-                "over peak deflection and peak acceleration", f"for peak {quantity}")}
-    reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
-    if reason is not None:
-        meta.update(required_profiles=None, not_estimable=reason)
-        (out / f"bootstrap_{quantity}.json").write_text(json.dumps(meta, indent=2))
-        console.print(f"required profiles for peak {quantity}: not estimable ({reason})")
+    rep = bootstrap_report(ds, out, quantity, resamples, seed, speed)
+    if rep["required_profiles"] is None:
+        console.print(f"required profiles for peak {quantity}: not estimable ({rep['not_estimable']})")
         console.print(f"wrote {out}/bootstrap_{quantity}.json")
         return
-    bs = run_bootstrap(peaks, resamples=resamples, seed=seed)
-    cv = convergence(bs)
     table = Table(title=f"required profiles for peak {quantity} (max over speeds; K = "
-                        f"{resamples}, seed {seed})")
-    table.add_column("s_r below")
-    table.add_column("mean")
-    table.add_column("std")
-    table.add_column("required (larger)")
-    required = {}
-    for lim in SLOPE_LIMITS:
-        m, sd = (cv[name].sel(slope_limit=lim).values for name in ("required_means", "required_stds"))
-        worst = [float(np.nanmax(x)) if np.isfinite(x).any() else None for x in (m, sd)]
-        both = None if None in worst else max(worst)
-        required[f"{100 * lim:g}%"] = both
-        table.add_row(f"{100 * lim:g} %", *(_fmt(w, "g") for w in (*worst, both)))
+                        f"{rep['resamples']}, seed {rep['seed']})")
+    for col in ("s_r below", "mean", "std", "required (larger)"):
+        table.add_column(col)
+    for label, (m, sd) in rep["by_limit"].items():
+        table.add_row(label.replace("%", " %"), _fmt(m, "g"), _fmt(sd, "g"),
+                      _fmt(rep["required_profiles"][label], "g"))
     console.print(table)
-    meta["required_profiles"] = required
-    (out / f"bootstrap_{quantity}.json").write_text(json.dumps(json_ready(meta), indent=2,
-                                                               allow_nan=False))
-    with open(out / f"bootstrap_{quantity}.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["speed", "a", "b", "c"] + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
-                   + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS])
-        for k, v in enumerate(ds.speed.values):
-            w.writerow([float(v)] + [_cell(cv[f"{c}_means"][k]) for c in "abc"]
-                       + [_cell(x, "d") for x in cv.required_means[k].values]
-                       + [_cell(x, "d") for x in cv.required_stds[k].values])
-    v = float(speed) if speed is not None else float(
-        ds.speed[int(np.argmax(peaks.mean("profile").values))])
-    vv = float(ds.speed.sel(speed=v, method="nearest"))
-    unit = "mm" if quantity == "deflection" else "m/s²"
-    scale = 1e3 if quantity == "deflection" else 1.0
-    x = peaks.sel(speed=vv).values * scale
-    n0 = x.size
-    sizes = sorted({s for s in (20, 100, n0) if s <= n0})
-    plot_bootstrap_histograms(x, sizes, out / f"bootstrap_histograms_{quantity}", resamples, seed,
-                              unit, f"peak {quantity} at v = {vv:g} m/s")
-    bsv = bs.sel(speed=vv) * scale
-    cvv = convergence(bs.sel(speed=[vv]) * scale).isel(speed=0)
-    plot_convergence(bsv, cvv, out / f"bootstrap_convergence_{quantity}", unit,
-                     f"peak {quantity} at v = {vv:g} m/s")
-    a, b, c = (float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc")
-    req1 = float(cv.required_means.sel(speed=vv, slope_limit=0.01))
-    if math.isfinite(req1):
-        ci = float(cv.confidence_means.sel(speed=vv).sel(size=int(req1), method="nearest"))
+    vv, (a, b, c) = rep["speed"], rep["fit"]
+    if rep["required_1pct"] is not None:
         console.print(f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %, "
-                      f"mean) {int(req1)}; 95 % bounds ±{ci:.2f} % of the mean")
+                      f"mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
+                      f"of the mean")
     else:
         console.print(f"v = {vv:g} m/s: required (1 %, mean) not estimable (no spread at this "
                       f"speed or the fit is not determined)")
     console.print(f"wrote {out}/bootstrap_{quantity}.csv, bootstrap_{quantity}.json and figures")
-
-
-def _cell(x, kind: str = "g") -> str:
-    """A CSV cell: empty for a value that is not estimable (NaN)."""
-    x = float(x)
-    if not math.isfinite(x):
-        return ""
-    return str(int(x)) if kind == "d" else repr(x)
 
 
 @app.command()
@@ -393,38 +332,22 @@ def fit(
     outdir: Annotated[Path | None, typer.Option("-o", "--outdir")] = None,
 ) -> None:
     """Normal, log-normal and GEV fits of the peaks per speed, chi-square test (paper §3.4)."""
-    from .outputs import run_id_of
-    from .plots import plot_fit_histograms
-    from .statistics import fit_distributions, json_ready, not_estimable_reason
+    from .outputs import fit_report
 
     ds, out = _open_results(results, outdir, 8, "fitting")
     lo, hi = float(ds.speed.min()), float(ds.speed.max())
     for v in speeds or []:
         if not lo - 1e-9 <= v <= hi + 1e-9:
             _fail(f"--speed: {v:g} m/s is outside the results' speeds {lo:g}-{hi:g} m/s")
-    fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
-    table = Table(title=f"chi-square goodness of fit at {100 * significance:g} % "
-                        f"({fits['deflection'].attrs['bins']} bins)")
+    rep = fit_report(ds, out, significance, speeds)
+    table = Table(title=f"chi-square goodness of fit at {100 * significance:g} % ({rep['bins']} bins)")
     for col in ("peak", "distribution", "accepted [% of speeds]", "mean p-value [%]"):
         table.add_column(col)
-    rows = []
-    for q, f in fits.items():
-        for d in f.distribution.values:
-            acc = 100 * float(f.acceptance_rate.sel(distribution=d))
-            pm = 100 * float(f.mean_p_value.sel(distribution=d))
-            why = not_estimable_reason(ds[f"peak_{q}"], 8) if not math.isfinite(acc) else None
-            table.add_row(q, str(d), _fmt(acc if math.isfinite(acc) else None, ".1f"),
-                          _fmt(pm if math.isfinite(pm) else None, ".1f"))
-            rows.append({"peak": q, "distribution": str(d), "acceptance_rate": acc / 100,
-                         "mean_p_value": pm / 100,
-                         **({"not_estimable": why or "no spread at any speed"}
-                            if not math.isfinite(acc) else {})})
+    for row in rep["fits"]:
+        acc, pm = row["acceptance_rate"], row["mean_p_value"]
+        table.add_row(row["peak"], row["distribution"], _fmt(None if acc is None else 100 * acc, ".1f"),
+                      _fmt(None if pm is None else 100 * pm, ".1f"))
     console.print(table)
-    doc = {"run_id": run_id_of(ds), "significance": significance, "fits": rows}
-    (out / "fits.json").write_text(json.dumps(json_ready(doc), indent=2, allow_nan=False))
-    chosen = speeds or [float(ds.speed[len(ds.speed) // 3]), float(ds.speed[2 * len(ds.speed) // 3])]
-    for q in ("deflection", "acceleration"):
-        plot_fit_histograms(ds, fits, chosen, out / f"fit_histograms_{q}", q)
     console.print(f"wrote {out}/fits.json and fit_histograms_*.png")
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -32,7 +33,8 @@ import xarray as xr
 from . import __version__
 from .errors import InputError
 
-__all__ = ["MARKER", "check_outdir", "output_lock", "write_run", "run_id_of"]
+__all__ = ["MARKER", "check_outdir", "output_lock", "write_run", "run_id_of", "bootstrap_report",
+           "fit_report"]
 
 #: Marks a folder written by ``railbridge run`` (only such a folder is ever replaced).
 MARKER = ".railbridge-run.json"
@@ -206,3 +208,123 @@ def _example_profiles(resolved: dict, path: Path, plot) -> None:
     curves = {f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
               for a in (0.0, 0.5, 1.0)}
     plot(x, curves, path)
+
+
+def _cell(x, kind: str = "g") -> str:
+    """A CSV cell: empty for a value that is not estimable (NaN)."""
+    x = float(x)
+    if not math.isfinite(x):
+        return ""
+    return str(int(x)) if kind == "d" else repr(x)
+
+
+def bootstrap_report(ds: xr.Dataset, out: Path, quantity: str = "acceleration",
+                     resamples: int | None = None, seed: int | None = None,
+                     speed: float | None = None) -> dict:
+    """The modified bootstrap study (paper §3.2) of a run's peaks, written to ``out``.
+
+    Writes ``bootstrap_{quantity}.json`` (the required profiles per criterion, tied to
+    the run by its ``run_id``), and unless they are not estimable
+    ``bootstrap_{quantity}.csv`` (per speed: the fit a, b, c and the required sizes) and
+    the histogram and convergence figures at ``speed`` (default: where the mean peak is
+    largest). ``resamples`` and ``seed`` default to the run's, so the required profiles
+    are the numbers of its ``summary.json``.
+
+    Returns
+    -------
+    dict
+        The JSON document, plus ``by_limit`` (per criterion: the largest required size
+        over speeds for the mean and for the std; None if not estimable) and, at the
+        figure speed, ``speed``, ``fit`` (a, b, c) ``required_1pct`` and ``confidence_1pct``.
+    """
+    from .plots import plot_bootstrap_histograms, plot_convergence
+    from .statistics import (
+        MIN_BOOTSTRAP_PROFILES,
+        REQUIRED_PROFILES_DEFINITION,
+        SLOPE_LIMITS,
+        convergence,
+        json_ready,
+        not_estimable_reason,
+    )
+    from .statistics import bootstrap as run_bootstrap
+
+    resamples = resamples or int(ds.attrs.get("resamples", 5000))
+    seed = int(ds.attrs.get("seed", 0)) if seed is None else seed
+    peaks = ds[f"peak_{quantity}"]
+    meta: dict = {"run_id": run_id_of(ds), "quantity": quantity, "resamples": resamples,
+                  "seed": seed, "definition": REQUIRED_PROFILES_DEFINITION.replace(
+                      "over peak deflection and peak acceleration", f"for peak {quantity}")}
+    reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
+    if reason is not None:
+        meta.update(required_profiles=None, not_estimable=reason)
+        (out / f"bootstrap_{quantity}.json").write_text(json.dumps(meta, indent=2))
+        return meta
+    bs = run_bootstrap(peaks, resamples=resamples, seed=seed)
+    cv = convergence(bs)
+    required, by_limit = {}, {}
+    for lim in SLOPE_LIMITS:
+        label = f"{100 * lim:g}%"
+        m, sd = (cv[name].sel(slope_limit=lim).values for name in ("required_means", "required_stds"))
+        worst = [float(np.nanmax(x)) if np.isfinite(x).any() else None for x in (m, sd)]
+        by_limit[label] = worst
+        required[label] = None if None in worst else max(worst)
+    meta["required_profiles"] = required
+    (out / f"bootstrap_{quantity}.json").write_text(json.dumps(json_ready(meta), indent=2,
+                                                               allow_nan=False))
+    with open(out / f"bootstrap_{quantity}.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speed", "a", "b", "c"] + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
+                   + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS])
+        for k, v in enumerate(ds.speed.values):
+            w.writerow([float(v)] + [_cell(cv[f"{c}_means"][k]) for c in "abc"]
+                       + [_cell(x, "d") for x in cv.required_means[k].values]
+                       + [_cell(x, "d") for x in cv.required_stds[k].values])
+    v = float(speed) if speed is not None else float(
+        ds.speed[int(np.argmax(peaks.mean("profile").values))])
+    vv = float(ds.speed.sel(speed=v, method="nearest"))
+    unit = "mm" if quantity == "deflection" else "m/s²"
+    scale = 1e3 if quantity == "deflection" else 1.0
+    x = peaks.sel(speed=vv).values * scale
+    sizes = sorted({s for s in (20, 100, x.size) if s <= x.size})
+    plot_bootstrap_histograms(x, sizes, out / f"bootstrap_histograms_{quantity}", resamples, seed,
+                              unit, f"peak {quantity} at v = {vv:g} m/s")
+    plot_convergence(bs.sel(speed=vv) * scale,
+                     convergence(bs.sel(speed=[vv]) * scale).isel(speed=0),
+                     out / f"bootstrap_convergence_{quantity}", unit,
+                     f"peak {quantity} at v = {vv:g} m/s")
+    req1 = float(cv.required_means.sel(speed=vv, slope_limit=0.01))
+    ci = (float(cv.confidence_means.sel(speed=vv).sel(size=int(req1), method="nearest"))
+          if math.isfinite(req1) else None)
+    return {**meta, "by_limit": by_limit, "speed": vv,
+            "fit": tuple(float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc"),
+            "required_1pct": int(req1) if math.isfinite(req1) else None, "confidence_1pct": ci}
+
+
+def fit_report(ds: xr.Dataset, out: Path, significance: float = 0.05,
+               speeds: list[float] | None = None) -> dict:
+    """Normal, log-normal and GEV fits of a run's peaks per speed (paper §3.4), to ``out``.
+
+    Writes ``fits.json`` (acceptance rate and mean p-value per peak and distribution,
+    tied to the run by its ``run_id``; a fit that is not estimable is null with the
+    reason) and the histograms with the fitted densities at ``speeds`` (default: a third
+    and two thirds into the speed range). Returns the JSON document plus ``bins``.
+    """
+    from .plots import plot_fit_histograms
+    from .statistics import fit_distributions, json_ready, not_estimable_reason
+
+    fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
+    rows = []
+    for q, f in fits.items():
+        for d in f.distribution.values:
+            acc = float(f.acceptance_rate.sel(distribution=d))
+            pm = float(f.mean_p_value.sel(distribution=d))
+            row = {"peak": q, "distribution": str(d), "acceptance_rate": acc, "mean_p_value": pm}
+            if not math.isfinite(acc):
+                row["not_estimable"] = not_estimable_reason(ds[f"peak_{q}"], 8) or "no spread at any speed"
+            rows.append(row)
+    doc = json_ready({"run_id": run_id_of(ds), "significance": significance, "fits": rows})
+    (out / "fits.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
+    chosen = speeds or [float(ds.speed[len(ds.speed) // 3]), float(ds.speed[2 * len(ds.speed) // 3])]
+    for q in ("deflection", "acceleration"):
+        plot_fit_histograms(ds, fits, chosen, out / f"fit_histograms_{q}", q)
+    return {**doc, "bins": fits["deflection"].attrs["bins"]}

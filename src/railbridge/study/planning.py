@@ -1,0 +1,130 @@
+"""Planning a study: time steps per system, a calibrated wall-time projection (:func:`plan`).
+
+Named ``planning`` rather than ``plan`` so that the submodule does not share its name
+with the :func:`plan` function the package exports.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..irregularity import german_spectrum, harmonic_profiles
+from ..system import auto_time_step, build_system
+from ..trains import get_train
+from .spec import StudySpec, System, systems
+
+
+def system_steps(spec: StudySpec, system: System) -> int:
+    """Total time steps of one system over all speeds (known without running it)."""
+    bridge = system.bridge(spec.modes)
+    train = get_train(spec.train)
+    lam = spec.wavelengths[0]
+    steps = 0
+    for v in spec.speeds:
+        dt = auto_time_step(bridge, train, v, lam, spec.steps_per_period, spec.integrator)
+        steps += build_system(bridge, train, v, dt, spec.approach, spec.free_vibration).n_steps
+    return steps
+
+
+def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.0),
+         workers: int | None = None) -> dict:
+    """Number of analyses and projected wall time from a short measured calibration.
+
+    Every system's step count follows from the time-step rule (the nominal count: the
+    early end of the free vibration only makes runs shorter). The rate in steps per second
+    is measured on the costliest system (shortest span, highest frequency) and the
+    cheapest (longest span, lowest frequency) at three speeds with the study's profile
+    count, with every worker busy at once as in the study: on a machine whose cores share
+    memory bandwidth a kernel runs slower when its neighbours run too.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    sy = systems(spec)
+    by_span: dict[float, int] = {}
+    step_cache: dict[tuple, int] = {}
+    for s in sy:
+        key = (s.span, s.frequency)
+        if key not in step_cache:
+            step_cache[key] = system_steps(spec, s)
+        by_span[s.span] = by_span.get(s.span, 0) + step_cache[key]
+    from .. import kernel
+    from ..simulate import _grid_step, track_range
+    from ..system import initial_state, wheel_input
+
+    train = get_train(spec.train)
+    n_workers = workers or os.cpu_count() or 1
+    costliest = max(sy, key=lambda x: (-x.span, x.frequency))
+    cheapest = min(sy, key=lambda x: (-x.span, x.frequency))
+    rates, setups, inits = [], [], []
+    for s in dict.fromkeys([costliest, cheapest]):
+        bridge = s.bridge(spec.modes)
+        prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
+                                 spec.harmonics, spec.seed)
+        t0 = time.perf_counter()
+        ex = wheel_input(prof, *track_range(bridge, train, spec.approach, 1.0), _grid_step(prof))
+        setups.append(time.perf_counter() - t0)
+        pts = np.linspace(0.0, s.span, spec.points)
+        cases = []
+        for v in calibration_speeds:
+            dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period,
+                                spec.integrator)
+            sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration,
+                                spec.integrator)
+            t0 = time.perf_counter()
+            cases.append((sys_, initial_state(sys_, prof, ex)))
+            inits.append(time.perf_counter() - t0)
+        kernel.integrate(cases[0][0], ex, cases[0][1], pts)  # compile / load the cache
+
+        def calibrate(_: int, cases=cases, ex=ex, pts=pts) -> float:
+            t0 = time.perf_counter()
+            for sys_, state in cases:
+                kernel.integrate(sys_, ex, state, pts)
+            return sum(c[0].n_steps for c in cases) / (time.perf_counter() - t0)
+
+        with ThreadPoolExecutor(n_workers) as pool:
+            rates.append(float(np.mean(list(pool.map(calibrate, range(n_workers))))))
+    # Steps per second (all profiles of one system, per core) depend on the span: more
+    # vehicles act on a longer bridge at once. Interpolated linearly between the two spans.
+    lo, hi = costliest.span, cheapest.span
+
+    def rate_at(span: float) -> float:
+        if len(rates) == 1 or hi == lo:
+            return float(np.mean(rates))
+        return float(rates[0] + (rates[-1] - rates[0]) * (span - lo) / (hi - lo))
+
+    rate = float(np.mean(rates))
+    setup = float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits))
+    total_steps = sum(by_span.values())
+    # A small allowance for statistics, store writes and scheduling per system.
+    overhead = 0.02
+    per_span = {L: v / rate_at(L) + setup * sum(1 for x in sy if x.span == L)
+                for L, v in by_span.items()}
+    core_seconds = sum(per_span.values())
+    return {
+        "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
+        "speeds": len(spec.speeds), "analyses": spec.n_analyses,
+        "time_steps": total_steps, "steps_per_second_one_core": rate,
+        "steps_per_second_by_span": {f"{k:g}": rate_at(k) for k in sorted(by_span)},
+        "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in
+                        dict.fromkeys([costliest, cheapest])],
+        "workers": n_workers,
+        "projected_seconds": core_seconds * (1 + overhead) / n_workers,
+        "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers
+                            for k, v in sorted(per_span.items())},
+        "seconds_per_system": {f"{k:g}": v * (1 + overhead) / sum(1 for x in sy if x.span == k)
+                               for k, v in sorted(per_span.items())},
+        "setup_seconds_per_system": setup,
+    }
+
+
+def format_seconds(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    h, rem = divmod(int(round(s)), 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h} h {m:02d} min" if h else f"{m} min {sec:02d} s"

@@ -1,0 +1,274 @@
+"""Running a study on Dask: one system, the Dask task that writes its regions, the run.
+
+:func:`run_study` takes the store's lock, creates or resumes the store and runs every
+system not yet done (:func:`pending`) on a Dask cluster. A task (:func:`_write_task`)
+computes a fixed group of systems with :func:`run_system`, writes each region, flushes
+it to disk and only then sets its ``done`` flag; a failed task's systems are flagged
+``failed``. ``RAILBRIDGE_FAULT_INJECT`` drives the fault tests.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..irregularity import german_spectrum, harmonic_profiles
+from ..simulate import simulate
+from ..statistics import analyse
+from ..trains import get_train
+from .locks import _heartbeat, acquire_lock
+from .spec import StudySpec, System, _count, systems
+from .store import (
+    _PEAK_VARS,
+    _REQ_VARS,
+    _SPEED_VARS,
+    GRID_DIMS,
+    NOT_ESTIMABLE,
+    WARNING_CHARS,
+    create_store,
+    open_store,
+    store_spec,
+)
+
+
+def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
+    """Simulate one system and reduce it to the store's variables (one region)."""
+    bridge = system.bridge(spec.modes)
+    train = get_train(spec.train)
+    q_index = system.index[4]
+    spectrum = german_spectrum(system.quality, spec.wavelengths)
+    seed = np.random.SeedSequence(spec.seed, spawn_key=(q_index,))
+    profiles = harmonic_profiles(spectrum, spec.profiles, spec.harmonics, seed)
+    ds = simulate(bridge, train, list(spec.speeds), profiles, model=spec.model,
+                  steps_per_period=spec.steps_per_period, approach=spec.approach,
+                  free_vibration=spec.free_vibration, points=spec.points, workers=workers,
+                  integrator=spec.integrator)
+    stats = analyse(ds, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
+    out = {}
+    for name in _SPEED_VARS:
+        out[name] = ds[name] if name == "time_step" else stats[name]
+    for name in _REQ_VARS:
+        # NaN (not estimable) cast to int64 would be an arbitrary negative number.
+        req = stats[name]
+        out[name] = req.fillna(NOT_ESTIMABLE).astype(np.int64)
+    if spec.store_peaks:
+        for name in _PEAK_VARS:
+            out[name] = ds[name]
+    note = ds.attrs.get("warnings", "[]")
+    note = note if len(note) <= WARNING_CHARS else note[:WARNING_CHARS - 5] + '..."]'
+    out["warnings"] = xr.DataArray(np.array(note, dtype=f"<U{WARNING_CHARS}"))
+    res = xr.Dataset(out).drop_vars([c for c in ("profile", "speed", "slope_limit")
+                                     if c in xr.Dataset(out).coords])
+    return res.expand_dims({d: 1 for d in GRID_DIMS})
+
+
+def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]],
+                threads: int = 1) -> list[tuple]:
+    """Dask task: compute some systems, write each region, then flag it done.
+
+    ``threads`` runs a system's speeds in that many threads (the last tasks use every
+    core, so a lone final task does not leave the other cores idle); results do not
+    depend on it.
+    """
+    spec = StudySpec.from_json(spec_json)
+    table = {s.index: s for s in systems(spec)}
+    written = []
+    for idx in indices:
+        t0 = time.perf_counter()
+        _inject_fault(tuple(idx))
+        res = run_system(spec, table[tuple(idx)], workers=threads)
+        region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            res.to_zarr(path, region={**region, "speed": slice(None), "profile": slice(None),
+                                      "slope_limit": slice(None)} if spec.store_peaks else
+                        {**region, "speed": slice(None), "slope_limit": slice(None)},
+                        consolidated=False)
+            _fsync_tree(Path(path))
+            flags = xr.Dataset({"done": (GRID_DIMS, np.ones((1,) * 5, np.int8)),
+                                "task_seconds": (GRID_DIMS, np.full((1,) * 5,
+                                                                    time.perf_counter() - t0))})
+            flags.to_zarr(path, region=region, consolidated=False)
+        written.append(tuple(idx))
+    return written
+
+
+def _inject_fault(idx: tuple[int, ...]) -> None:
+    """Fault injection for the fault tests, driven by ``RAILBRIDGE_FAULT_INJECT``.
+
+    ``kill-once:MARKER``: the worker process kills itself (SIGKILL) the first time
+    (when MARKER does not exist yet). ``oserror:i,j,k,d,q``: writing that system
+    fails with ENOSPC ("No space left on device"). Unset in normal use.
+    """
+    spec = os.environ.get("RAILBRIDGE_FAULT_INJECT", "")
+    if not spec:
+        return
+    kind, _, arg = spec.partition(":")
+    if kind == "kill-once":
+        marker = Path(arg)
+        if not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), 9)
+    elif kind == "oserror" and tuple(int(x) for x in arg.split(",")) == tuple(idx):
+        import errno
+
+        raise OSError(errno.ENOSPC, "No space left on device (injected)")
+
+
+def _fsync_tree(path: Path) -> None:
+    """Flush the store's files to disk so a done flag never precedes its data."""
+    if os.name != "posix":
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY)
+        os.fsync(fd)
+        os.close(fd)
+    except OSError:
+        pass
+    os.sync()
+
+
+def pending(path: str | Path) -> list[tuple[int, ...]]:
+    """Grid indices of the systems not yet done."""
+    done = open_store(path)["done"].values
+    return [tuple(int(i) for i in idx) for idx in np.argwhere(done == 0)]
+
+
+def run_study(spec: StudySpec, path: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, task_systems: int | None = None,
+              progress: Callable[[int, int], None] | None = None) -> dict:
+    """Create or resume a study store and run every system not yet done.
+
+    Parameters
+    ----------
+    spec : StudySpec
+    path : str or Path
+        The Zarr store. An existing store must hold the same study definition.
+    workers : int, optional
+        LocalCluster worker processes (default: all cores), one thread each.
+    scheduler : str, optional
+        Address of an existing Dask scheduler instead of a LocalCluster.
+    task_systems : int, optional
+        Systems per task, an integer >= 1 (default ``spec.task_systems``).
+    progress : callable, optional
+        ``progress(done, total)`` after every finished task.
+
+    Raises
+    ------
+    ValueError
+        Before any work: ``task_systems`` or ``workers`` not an integer >= 1, fewer than
+        :data:`MIN_PROFILES` profiles (an InputError); an existing ``path`` that is not a
+        study store of this format or is damaged (a :class:`StoreError`), or that holds
+        a different study.
+    StoreLockedError
+        Another live run holds the store's lock.
+    """
+    import threading
+
+    # Bad arguments are refused before the lock, the store or a cluster is touched.
+    if not isinstance(spec, StudySpec):
+        raise TypeError(f"run_study needs a StudySpec, got {type(spec).__name__}")
+    spec.__post_init__()  # again: cheap, and a frozen dataclass can still be bypassed
+    if task_systems is not None:
+        task_systems = _count(task_systems, "task_systems", 1, " (systems per Dask task)")
+    if workers is not None:
+        workers = _count(workers, "workers", 1)
+    path = Path(path)
+    lock = acquire_lock(path)
+    stop = threading.Event()
+    beat = threading.Thread(target=_heartbeat, args=(lock, stop), daemon=True)
+    beat.start()
+    try:
+        return _run_locked(spec, path, workers, scheduler, task_systems, progress)
+    finally:
+        stop.set()
+        lock.unlink(missing_ok=True)
+
+
+def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    if not path.exists():
+        create_store(spec, path)
+    else:
+        stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
+        if stored.to_json() != spec.to_json():
+            raise ValueError(f"{path}: the store holds a different study ('{stored.name}'); "
+                             "use another --store or the same study definition")
+    todo = pending(path)
+    # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
+    # evenly loaded to the end. Results do not depend on the order.
+    table = {s.index: s for s in systems(spec)}
+    todo.sort(key=lambda i: -table[i].frequency)
+    total = spec.n_systems
+    per = spec.task_systems if task_systems is None else task_systems
+    groups = [todo[k:k + per] for k in range(0, len(todo), per)]
+    stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
+    t0 = time.perf_counter()
+    if groups:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            n = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        stats["cluster_seconds"] = time.perf_counter() - t0
+        try:
+            spec_json = spec.to_json()
+            n_run = len(client.scheduler_info().get("workers", {})) or 1
+            # The last n_run tasks run last and alone at the end: let each use n_run threads.
+            futures = {client.submit(_write_task, str(path), spec_json, [list(i) for i in g],
+                                     n_run if k >= len(groups) - n_run else 1,
+                                     pure=False, retries=2): g for k, g in enumerate(groups)}
+            done = total - len(todo)
+            failed: list[tuple[int, ...]] = []
+            for fut in as_completed(list(futures)):
+                try:
+                    done += len(fut.result())
+                except Exception as exc:  # noqa: BLE001 - record and go on with the others
+                    failed += [tuple(i) for i in futures[fut]]
+                    _mark_failed(path, futures[fut])
+                    stats.setdefault("errors", []).append(f"{type(exc).__name__}: {exc}")
+                if progress is not None:
+                    progress(done, total)
+            stats["failed"] = len(failed)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    stats["seconds"] = time.perf_counter() - t0
+    stats["workers"] = (workers or os.cpu_count() or 1) if not scheduler else None
+    _mark_complete(path)
+    return stats
+
+
+def _mark_failed(path: Path, indices) -> None:
+    for idx in indices:
+        region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
+        flags = xr.Dataset({"failed": (GRID_DIMS, np.ones((1,) * 5, np.int8))})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            flags.to_zarr(path, region=region, consolidated=False)
+
+
+def _mark_complete(path: Path) -> None:
+    import zarr
+
+    ds = open_store(path)
+    complete = int(ds["done"].values.all())
+    root = zarr.open_group(str(path), mode="r+")
+    root.attrs["complete"] = complete
+    if complete:
+        # A finished store is not written again: consolidated metadata let a plain
+        # ``xr.open_zarr(store)`` open it in one read and without a warning.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # zarr v3's note on the v2 format
+            zarr.consolidate_metadata(str(path))

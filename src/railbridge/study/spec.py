@@ -1,0 +1,162 @@
+"""The study definition and its grid of bridge-train systems.
+
+:class:`StudySpec` (validated when it is defined: at least :data:`MIN_PROFILES`
+profiles, ``task_systems`` >= 1), the per-span grid values (:func:`frequency_values`,
+:func:`mass_values`, :func:`damping_value`) and the systems of the grid
+(:class:`System`, :func:`systems`, in C order of span, frequency, mass, damping, quality).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..bridge import Bridge
+from ..errors import InputError
+from ..eurocode import additional_damping, damping_lower_limit, frequency_lower, frequency_upper
+from ..statistics import MIN_BOOTSTRAP_PROFILES
+
+#: Fewest profiles per system: every system's bootstrap convergence fit (the store's
+#: ``required_profiles_*``) needs :data:`railbridge.statistics.MIN_BOOTSTRAP_PROFILES`;
+#: with fewer, :func:`railbridge.statistics.analyse` cannot estimate them at all.
+MIN_PROFILES = MIN_BOOTSTRAP_PROFILES
+
+
+def _count(value: object, name: str, minimum: int, why: str = "") -> int:
+    """``value`` as an int >= ``minimum``, or an InputError naming ``name``."""
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok or value < minimum:  # type: ignore[operator]
+        raise InputError(f"{name}: must be an integer >= {minimum}{why} (got {value!r}) [count]")
+    return int(value)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A study definition (see the README for the TOML form).
+
+    Masses: the paper's bridge catalogue (Doménech et al. 2014) is not available,
+    so the mass per length bounds are *assumptions*, linear in span:
+    ``mu_min(L) = a_min + b_min L`` and ``mu_max(L) = a_max + b_max L`` [kg/m],
+    by default 10 + 0.4 L and 20 + 0.6 L t/m (the case-study bridge, 31.6 t/m
+    at 30 m, lies inside [22, 38] t/m). ``n_masses`` values per span are evenly
+    spaced between the bounds; likewise ``n_frequencies`` between the EN 1991-2
+    lower and upper frequency limits, unless ``frequencies`` lists them
+    explicitly (the same for every span).
+
+    ``profiles`` must be at least :data:`MIN_PROFILES` and ``task_systems`` at least 1
+    (an :class:`~railbridge.errors.InputError`, a ValueError, otherwise).
+    """
+
+    name: str
+    spans: tuple[float, ...]
+    n_frequencies: int = 5
+    frequencies: tuple[float, ...] | None = None
+    n_masses: int = 3
+    mass_min: tuple[float, float] = (10e3, 0.4e3)
+    mass_max: tuple[float, float] = (20e3, 0.6e3)
+    damping: tuple[str, ...] = ("steel", "prestressed", "reinforced")
+    additional_damping: bool = False
+    qualities: tuple[float, ...] = (0.0, 0.5, 1.0)
+    train: str = "railjet"
+    model: str = "interaction"
+    speeds: tuple[float, ...] = tuple(float(v) for v in range(10, 91))
+    profiles: int = 150
+    seed: int = 2019
+    harmonics: int = 1000
+    wavelengths: tuple[float, float] = (2.0, 100.0)
+    modes: int = 5
+    approach: float = 10.0
+    free_vibration: float = 1.0
+    points: int = 61
+    steps_per_period: int | None = None
+    integrator: str = "exact-modal"
+    resamples: int = 2000
+    pf: float = 1e-3
+    task_systems: int = 1
+    store_peaks: bool = True
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        # Refused here, when the study is defined, rather than by a worker hours into a run.
+        _count(self.profiles, "profiles", MIN_PROFILES,
+               " for the bootstrap convergence fit of the required sample sizes")
+        _count(self.task_systems, "task_systems", 1, " (systems per Dask task)")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        nf = len(self.frequencies) if self.frequencies else self.n_frequencies
+        return (len(self.spans), nf, self.n_masses, len(self.damping), len(self.qualities))
+
+    @property
+    def n_systems(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def n_analyses(self) -> int:
+        return self.n_systems * self.profiles * len(self.speeds)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> StudySpec:
+        data = json.loads(text)
+        for key in ("spans", "qualities", "damping", "speeds", "mass_min", "mass_max",
+                    "wavelengths"):
+            data[key] = tuple(data[key])
+        if data.get("frequencies") is not None:
+            data["frequencies"] = tuple(data["frequencies"])
+        return cls(**data)
+
+
+def frequency_values(spec: StudySpec, span: float) -> np.ndarray:
+    """First bending frequencies of one span [Hz]."""
+    if spec.frequencies:
+        return np.asarray(spec.frequencies, float)
+    lo, hi = float(frequency_lower(span)), float(frequency_upper(span))
+    return np.linspace(lo, hi, spec.n_frequencies) if spec.n_frequencies > 1 else np.array([lo])
+
+
+def mass_values(spec: StudySpec, span: float) -> np.ndarray:
+    """Total bridge masses of one span [kg]."""
+    lo = (spec.mass_min[0] + spec.mass_min[1] * span) * span
+    hi = (spec.mass_max[0] + spec.mass_max[1] * span) * span
+    return np.linspace(lo, hi, spec.n_masses) if spec.n_masses > 1 else np.array([0.5 * (lo + hi)])
+
+
+def damping_value(spec: StudySpec, span: float, law: str) -> float:
+    """Damping ratio of one law (Table 6.6, plus the L < 30 m allowance if enabled)."""
+    z = float(damping_lower_limit(span, law))
+    return z + (float(additional_damping(span)) if spec.additional_damping else 0.0)
+
+
+@dataclass(frozen=True)
+class System:
+    """One bridge-train system of the grid."""
+
+    index: tuple[int, int, int, int, int]
+    span: float
+    frequency: float
+    mass: float
+    damping: float
+    quality: float
+
+    def bridge(self, modes: int) -> Bridge:
+        return Bridge(self.span, self.mass, self.frequency, self.damping, modes)
+
+
+def systems(spec: StudySpec) -> list[System]:
+    """All systems in C order of (span, frequency, mass, damping, quality)."""
+    out = []
+    for i, span in enumerate(spec.spans):
+        fr, ms = frequency_values(spec, span), mass_values(spec, span)
+        for j, f in enumerate(fr):
+            for k, m in enumerate(ms):
+                for d, law in enumerate(spec.damping):
+                    z = damping_value(spec, span, law)
+                    for q, a in enumerate(spec.qualities):
+                        out.append(System((i, j, k, d, q), float(span), float(f), float(m), z,
+                                          float(a)))
+    return out
