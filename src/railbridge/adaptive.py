@@ -15,6 +15,7 @@ import xarray as xr
 
 from .bridge import Bridge
 from .irregularity import Spectrum, harmonic_profiles
+from .options import DEFAULTS
 from .simulate import simulate
 from .statistics import MIN_BOOTSTRAP_PROFILES, QUANTITIES, bootstrap, convergence, not_estimable_reason
 from .trains import Train
@@ -42,7 +43,7 @@ def required_now(ds: xr.Dataset, s_limit: float, resamples: int = 2000, seed: in
 
 
 def simulate_adaptive(bridge: Bridge, train: Train, speeds, spectrum: Spectrum, *,
-                      harmonics: int = 1000, seed: int = 0, s_limit: float = 0.01,
+                      harmonics: int = DEFAULTS.harmonics, seed: int = 0, s_limit: float = 0.01,
                       batch: int = 50, max_profiles: int = 1000, resamples: int = 2000,
                       progress: Callable[[float], None] | None = None,
                       **kwargs) -> xr.Dataset:

@@ -19,6 +19,7 @@ from rich.table import Table
 
 from . import __version__
 from .errors import InputError, NumericalError
+from .options import DEFAULTS
 
 # The command line only writes figure files: no GUI backend, whatever the environment.
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -389,10 +390,10 @@ def profiles(
                                            "(German PSD); FRA class 1-6 with --psd fra.")] = 1.0,
     count: Annotated[int, typer.Option(min=1, max=1_000_000, help="Number of profiles.")] = 3,
     length: Annotated[float, typer.Option(min=0.0, max=1e6, help="Track length [m].")] = 100.0,
-    seed: Annotated[int, typer.Option(min=0, help="Root seed.")] = 2019,
+    seed: Annotated[int, typer.Option(min=0, help="Root seed.")] = DEFAULTS.seed,
     step: Annotated[float, typer.Option(min=1e-4, help="Sampling step [m].")] = 0.05,
     psd: Annotated[str, typer.Option(help="german or fra.")] = "german",
-    harmonics: Annotated[int, typer.Option(min=1, max=100000)] = 1000,
+    harmonics: Annotated[int, typer.Option(min=1, max=100000)] = DEFAULTS.harmonics,
     output: Annotated[Path, typer.Option("-o", "--output", help="CSV file to write.")] = Path(
         "profiles.csv"),
 ) -> None:

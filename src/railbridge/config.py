@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import InputError, Unit, format_validation_error, model_keys
-from .system import DEFAULT_INTEGRATOR
+from .options import DEFAULTS, AnalysisOptions
 from .tomlfile import read_toml
 
 __all__ = ["RunConfig", "load_config", "config_from_dict"]
@@ -95,7 +95,7 @@ class TrainConfig(_Strict):
 
     name: str | None = "railjet"
     file: str | None = None
-    model: Literal["interaction", "moving-force"] = "interaction"
+    model: Literal["interaction", "moving-force"] = DEFAULTS.model
 
     @model_validator(mode="after")
     def _one_source(self) -> TrainConfig:
@@ -110,7 +110,7 @@ class IrregularityConfig(_Strict):
     psd: Literal["german", "fra", "none"] = "german"
     quality: Annotated[float | None, Unit("a in [0, 1] or FRA class")] = None
     amplitude: Annotated[float | None, Unit("scale factor")] = None
-    harmonics: Annotated[int, Field(ge=1, le=100000), Unit("count")] = 1000
+    harmonics: Annotated[int, Field(ge=1, le=100000), Unit("count")] = DEFAULTS.harmonics
     wavelengths: Annotated[tuple[Wavelength, Wavelength] | None, Unit("m")] = None
     profile_file: str | None = None
     interpolation: Literal["linear", "cubic"] = "cubic"
@@ -142,13 +142,15 @@ class AnalysisConfig(_Strict):
     max_profiles: Annotated[int, Field(ge=4, le=1_000_000), Unit("count")] = 1000
     batch_profiles: Annotated[int, Field(ge=4, le=100_000), Unit("count")] = 50
     criterion: Annotated[float, Field(gt=0, lt=1), Unit("relative slope, 0.01 = 1 %")] = 0.01
-    seed: Annotated[int, Field(ge=0), Unit("integer >= 0")] = 2019
+    seed: Annotated[int, Field(ge=0), Unit("integer >= 0")] = DEFAULTS.seed
     time_step: Annotated[Literal["auto"] | Pos, Unit("s or 'auto'")] = "auto"
     steps_per_period: Annotated[Annotated[int, Field(ge=4, le=10000)] | None, Unit("count")] = None
-    integrator: Literal["newmark", "exact-modal"] = DEFAULT_INTEGRATOR
-    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False), Unit("m")] = 10.0
-    free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False), Unit("s")] = 1.0
-    points: Annotated[int, Field(ge=3, le=10001), Unit("count")] = 61
+    integrator: Literal["newmark", "exact-modal"] = DEFAULTS.integrator
+    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False), Unit("m")] = (
+        DEFAULTS.approach)
+    free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False), Unit("s")] = (
+        DEFAULTS.free_vibration)
+    points: Annotated[int, Field(ge=3, le=10001), Unit("count")] = DEFAULTS.points
 
     @field_validator("speeds", mode="before")
     @classmethod
@@ -191,7 +193,7 @@ class RunConfig(_Strict):
 
             data["analysis"]["steps_per_period"] = STEPS_PER_PERIOD[data["analysis"]["integrator"]]
         if irr["wavelengths"] is None:
-            irr["wavelengths"] = [2.0, 100.0] if irr["psd"] != "fra" else [1.524, 304.8]
+            irr["wavelengths"] = list(DEFAULTS.wavelengths) if irr["psd"] != "fra" else [1.524, 304.8]
         return _drop_none(data)
 
 
@@ -365,11 +367,19 @@ def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int 
     return cost
 
 
-def _kwargs(cfg: RunConfig) -> dict:
+def analysis_options(cfg: RunConfig) -> AnalysisOptions:
+    """The :class:`railbridge.options.AnalysisOptions` a run configuration sets."""
     an = cfg.analysis
-    return dict(model=cfg.train.model, time_step=an.time_step,
-                steps_per_period=an.steps_per_period, approach=an.approach,
-                free_vibration=an.free_vibration, points=an.points, integrator=an.integrator)
+    wl = cfg.resolved()["irregularity"]["wavelengths"]
+    return AnalysisOptions(model=cfg.train.model, integrator=an.integrator,
+                           time_step=an.time_step, steps_per_period=an.steps_per_period,
+                           approach=an.approach, free_vibration=an.free_vibration,
+                           points=an.points, harmonics=cfg.irregularity.harmonics,
+                           wavelengths=(float(wl[0]), float(wl[1])), seed=an.seed)
+
+
+def _kwargs(cfg: RunConfig) -> dict:
+    return analysis_options(cfg).simulate_kwargs()
 
 
 # --------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .options import DEFAULTS
 
 __all__ = [
     "GERMAN_QR0",
@@ -141,7 +142,8 @@ class Spectrum:
         return self.variance_factor * float(np.trapezoid(self(om), om))
 
 
-def german_spectrum(quality: float = 1.0, wavelengths: tuple[float, float] = (2.0, 100.0)) -> Spectrum:
+def german_spectrum(quality: float = 1.0,
+                    wavelengths: tuple[float, float] = DEFAULTS.wavelengths) -> Spectrum:
     """The paper's spectrum: German PSD, a = ``quality``, wavelengths 2-100 m by default."""
     return Spectrum("german", float(quality), _check_band(wavelengths), 1.0 / (2.0 * math.pi))
 
@@ -253,7 +255,7 @@ class HarmonicProfiles:
         return out
 
 
-def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = 1000,
+def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = DEFAULTS.harmonics,
                       seed: int | np.random.SeedSequence | None = 0,
                       first_profile: int = 0) -> HarmonicProfiles:
     """Draw random profiles from a spectrum.

@@ -21,8 +21,8 @@ from . import kernel
 from .bridge import Bridge
 from .errors import InputError
 from .irregularity import HarmonicProfiles, TabulatedProfile
+from .options import DEFAULT_INTEGRATOR, DEFAULTS
 from .system import (
-    DEFAULT_INTEGRATOR,
     WheelInput,
     auto_time_step,
     build_system,
@@ -36,11 +36,11 @@ __all__ = ["simulate", "time_history", "estimate_cost", "plausibility", "DEFAULT
            "DEFAULT_APPROACH", "DEFAULT_FREE_VIBRATION"]
 
 #: Default number of equally spaced evaluation points, support to support (every L/60).
-DEFAULT_POINTS = 61
+DEFAULT_POINTS = DEFAULTS.points
 #: Default rigid approach before the bridge for the first axle [m].
-DEFAULT_APPROACH = 10.0
+DEFAULT_APPROACH = DEFAULTS.approach
 #: Default free vibration after the last axle has left the bridge [s].
-DEFAULT_FREE_VIBRATION = 1.0
+DEFAULT_FREE_VIBRATION = DEFAULTS.free_vibration
 
 Profiles = HarmonicProfiles | TabulatedProfile | None
 

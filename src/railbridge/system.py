@@ -37,6 +37,7 @@ import numpy as np
 
 from .bridge import Bridge, sine_modes
 from .irregularity import HarmonicProfiles, TabulatedProfile
+from .options import DEFAULT_INTEGRATOR, INTEGRATORS
 from .trains import Train
 from .vehicles import natural_frequencies
 
@@ -56,13 +57,8 @@ __all__ = [
     "STEPS_PER_PERIOD",
 ]
 
-#: Time integrators for the bridge modes (vehicles always use Newmark average acceleration).
-INTEGRATORS = ("newmark", "exact-modal")
-
 #: Default number of time steps per period of the fastest relevant vibration, per integrator.
 STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 16}
-#: The default integrator of a run and of a study (see docs/model.md, "Time step").
-DEFAULT_INTEGRATOR = "exact-modal"
 
 
 @dataclass(frozen=True)
