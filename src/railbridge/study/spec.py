@@ -16,6 +16,7 @@ import numpy as np
 from ..bridge import Bridge
 from ..errors import InputError
 from ..eurocode import additional_damping, damping_lower_limit, frequency_lower, frequency_upper
+from ..options import DEFAULTS
 from ..statistics import MIN_BOOTSTRAP_PROFILES
 
 #: Fewest profiles per system: every system's bootstrap convergence fit (the store's
@@ -60,18 +61,18 @@ class StudySpec:
     additional_damping: bool = False
     qualities: tuple[float, ...] = (0.0, 0.5, 1.0)
     train: str = "railjet"
-    model: str = "interaction"
+    model: str = DEFAULTS.model
     speeds: tuple[float, ...] = tuple(float(v) for v in range(10, 91))
     profiles: int = 150
-    seed: int = 2019
-    harmonics: int = 1000
-    wavelengths: tuple[float, float] = (2.0, 100.0)
+    seed: int = DEFAULTS.seed
+    harmonics: int = DEFAULTS.harmonics
+    wavelengths: tuple[float, float] = DEFAULTS.wavelengths
     modes: int = 5
-    approach: float = 10.0
-    free_vibration: float = 1.0
-    points: int = 61
-    steps_per_period: int | None = None
-    integrator: str = "exact-modal"
+    approach: float = DEFAULTS.approach
+    free_vibration: float = DEFAULTS.free_vibration
+    points: int = DEFAULTS.points
+    steps_per_period: int | None = DEFAULTS.steps_per_period
+    integrator: str = DEFAULTS.integrator
     resamples: int = 2000
     pf: float = 1e-3
     task_systems: int = 1
