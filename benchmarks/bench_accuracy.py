@@ -51,11 +51,17 @@ def grid(spans=SPANS) -> list[Bridge]:
 
 def peaks(bridge, train, profiles, dts, integrator, workers) -> np.ndarray:
     """(2, speed, 1 + profile) peaks [deflection, acceleration], reference in column 0."""
+
     def one(k):
-        ds = simulate(bridge, train, [SPEEDS[k]], profiles, time_step=float(dts[k]),
-                      integrator=integrator, workers=1)
-        return np.stack([np.concatenate([ds[f"reference_peak_{q}"].values, ds[f"peak_{q}"].values[0]])
-                         for q in ("deflection", "acceleration")])
+        ds = simulate(
+            bridge, train, [SPEEDS[k]], profiles, time_step=float(dts[k]), integrator=integrator, workers=1
+        )
+        return np.stack(
+            [
+                np.concatenate([ds[f"reference_peak_{q}"].values, ds[f"peak_{q}"].values[0]])
+                for q in ("deflection", "acceleration")
+            ]
+        )
 
     order = np.argsort(-1.0 / (np.asarray(dts) * np.asarray(SPEEDS)))  # longest runs first
     with ThreadPoolExecutor(workers) as pool:
@@ -101,8 +107,10 @@ def main() -> None:
             dts = [reference_dt(b, train, v) for v in SPEEDS]
             cache[key] = peaks(b, train, profiles, dts, "newmark", args.workers)
             np.savez(args.cache, **cache)
-            print(f"reference L = {b.span:g} m, f1 = {b.frequency:.2f} Hz: "
-                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+            print(
+                f"reference L = {b.span:g} m, f1 = {b.frequency:.2f} Hz: {time.perf_counter() - t0:.0f} s",
+                flush=True,
+            )
         refs.append(cache[key])
 
     def evaluate(label, dt_of, integrator):
@@ -116,27 +124,40 @@ def main() -> None:
             worst = np.maximum(worst, e)
             rel = np.abs(test[1] - ref[1]) / ref[1]
             k, p = np.unravel_index(np.argmax(rel), rel.shape)
-            where = (f" (worst at {SPEEDS[k]:g} m/s, {'reference' if p == 0 else f'profile {p - 1}'}: "
-                     f"{ref[1, k, p]:.4g} m/s^2)")
-            rows.append(f"  L = {b.span:4g} m, f1 = {b.frequency:6.2f} Hz, dt = {min(dts) * 1e3:.3f}-"
-                        f"{max(dts) * 1e3:.3f} ms: deflection {100 * e[0]:.3f} %, "
-                        f"acceleration {100 * e[1]:.3f} %{where}")
-        print(f"{label}: worst error over the grid: deflection {100 * worst[0]:.3f} %, "
-              f"acceleration {100 * worst[1]:.3f} % ({time.perf_counter() - t0:.0f} s)", flush=True)
+            where = (
+                f" (worst at {SPEEDS[k]:g} m/s, {'reference' if p == 0 else f'profile {p - 1}'}: "
+                f"{ref[1, k, p]:.4g} m/s^2)"
+            )
+            rows.append(
+                f"  L = {b.span:4g} m, f1 = {b.frequency:6.2f} Hz, dt = {min(dts) * 1e3:.3f}-"
+                f"{max(dts) * 1e3:.3f} ms: deflection {100 * e[0]:.3f} %, "
+                f"acceleration {100 * e[1]:.3f} %{where}"
+            )
+        print(
+            f"{label}: worst error over the grid: deflection {100 * worst[0]:.3f} %, "
+            f"acceleration {100 * worst[1]:.3f} % ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
         if args.verbose:
             print("\n".join(rows), flush=True)
         return rows
 
     for integ in () if args.skip_auto else ("newmark", "exact-modal"):
-        rows = evaluate(f"automatic step, {integ}",
-                        lambda b, v, i=integ: auto_time_step(b, train, v, LAMBDA_MIN, None, i), integ)
+        rows = evaluate(
+            f"automatic step, {integ}",
+            lambda b, v, i=integ: auto_time_step(b, train, v, LAMBDA_MIN, None, i),
+            integ,
+        )
         print("\n".join(rows))
     if args.sweep:
         for band in args.bands.split(","):
             system.EXACT_MODAL_BAND = band  # the numerical checks use the same band
             for n in (int(k) for k in args.steps.split(",")):
-                evaluate(f"sweep exact-modal, n = {n}, band {band}",
-                         lambda b, v, n=n, band=band: rule_dt(b, train, v, n, band), "exact-modal")
+                evaluate(
+                    f"sweep exact-modal, n = {n}, band {band}",
+                    lambda b, v, n=n, band=band: rule_dt(b, train, v, n, band),
+                    "exact-modal",
+                )
 
 
 if __name__ == "__main__":

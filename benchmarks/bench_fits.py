@@ -44,19 +44,24 @@ def main() -> None:
         old = [scipy_gev(r) for r in x]
         t_old += time.perf_counter() - t0
         new = fits.params.sel(distribution="gev").values
-        gain = [dist.logpdf(r, *n).sum() - dist.logpdf(r, *o).sum()
-                for r, n, o in zip(x, new, old, strict=True)]
+        gain = [
+            dist.logpdf(r, *n).sum() - dist.logpdf(r, *o).sum() for r, n, o in zip(x, new, old, strict=True)
+        ]
         p_old = np.array([chi_square_test(r, dist, o, 3)[1] for r, o in zip(x, old, strict=True)])
         p_new = fits.p_value.sel(distribution="gev").values
         rel = np.max(np.abs(new - np.array(old)) / np.maximum(np.abs(np.array(old)), 1e-300), axis=0)
         flips = int(np.sum((p_old >= 0.05) != (p_new >= 0.05)))
-        print(f"{q} ({x.shape[0]} speeds x {x.shape[1]} profiles), GEV: largest relative parameter "
-              f"difference c {rel[0]:.1e}, loc {rel[1]:.1e}, scale {rel[2]:.1e}; largest p-value "
-              f"difference {np.max(np.abs(p_new - p_old)):.1e}; acceptance decisions changed: {flips}; "
-              f"log-likelihood gain over scipy's fit: min {min(gain):.1e}, max {max(gain):.1e}; "
-              f"GEV accepted at {100 * np.mean(p_new >= 0.05):.1f} % of speeds")
-    print(f"wall time: railbridge fit_distributions (all three) {t_new:.2f} s; scipy's GEV fits "
-          f"alone {t_old:.1f} s; ratio {t_old / t_new:.0f}x")
+        print(
+            f"{q} ({x.shape[0]} speeds x {x.shape[1]} profiles), GEV: largest relative parameter "
+            f"difference c {rel[0]:.1e}, loc {rel[1]:.1e}, scale {rel[2]:.1e}; largest p-value "
+            f"difference {np.max(np.abs(p_new - p_old)):.1e}; acceptance decisions changed: {flips}; "
+            f"log-likelihood gain over scipy's fit: min {min(gain):.1e}, max {max(gain):.1e}; "
+            f"GEV accepted at {100 * np.mean(p_new >= 0.05):.1f} % of speeds"
+        )
+    print(
+        f"wall time: railbridge fit_distributions (all three) {t_new:.2f} s; scipy's GEV fits "
+        f"alone {t_old:.1f} s; ratio {t_old / t_new:.0f}x"
+    )
 
 
 if __name__ == "__main__":

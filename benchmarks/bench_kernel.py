@@ -52,10 +52,14 @@ def main() -> None:
             kernel.integrate(sys, ex, s0, pts)
             steps += sys.n_steps * ex.n_profiles
         rates.append(steps / (time.perf_counter() - t0))
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"python {platform.python_version()}")
-    print(f"kernel ({args.integrator}, case study, 151 columns, 3 speeds, one thread): "
-          f"{statistics.median(rates):.3e} profile-steps/s (median of {args.repeats})")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"python {platform.python_version()}"
+    )
+    print(
+        f"kernel ({args.integrator}, case study, 151 columns, 3 speeds, one thread): "
+        f"{statistics.median(rates):.3e} profile-steps/s (median of {args.repeats})"
+    )
 
     # Kernel vs the dense NumPy path, same inputs, one analysis per profile as that path
     # would be used: two coaches, 2 profiles, 68 m/s, a short run.
@@ -72,8 +76,10 @@ def main() -> None:
         integrate_numpy(sys, ex, s0, pts)
         tn.append(time.perf_counter() - t0)
     k, n = statistics.median(tk), statistics.median(tn)
-    print(f"dense NumPy path vs kernel ({sys.n_steps} steps x {ex.n_profiles} columns, two coaches): "
-          f"{n:.2f} s vs {k * 1e3:.1f} ms, speed-up {n / k:.0f}x")
+    print(
+        f"dense NumPy path vs kernel ({sys.n_steps} steps x {ex.n_profiles} columns, two coaches): "
+        f"{n:.2f} s vs {k * 1e3:.1f} ms, speed-up {n / k:.0f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -45,8 +45,9 @@ def breakdown(outdir: Path) -> dict[str, float]:
     t["simulation"] = time.perf_counter() - t0
     st, an = cfg.statistics, cfg.analysis
     t0 = time.perf_counter()
-    _write_outputs(ds, cfg.resolved(), outdir, st.pf, st.resamples, st.acceleration_limit,
-                   st.significance, an.seed)
+    _write_outputs(
+        ds, cfg.resolved(), outdir, st.pf, st.resamples, st.acceleration_limit, st.significance, an.seed
+    )
     t["statistics, bootstrap, fits, figures, writing"] = time.perf_counter() - t0
     return t
 
@@ -58,15 +59,20 @@ def main() -> None:
     exe = shutil.which("railbridge") or "railbridge"
     work = Path(tempfile.mkdtemp())
     try:
-        print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-              f"python {platform.python_version()}")
+        print(
+            f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+            f"python {platform.python_version()}"
+        )
         cache = work / "numba-cache"
-        first = timed([exe, "run", "-o", str(work / "first")],
-                      env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+        first = timed(
+            [exe, "run", "-o", str(work / "first")], env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+        )
         print(f"first run with an empty numba cache (compiles the kernel): {first:.1f} s")
         runs = [timed([exe, "run", "-o", str(work / f"r{k}")]) for k in range(args.repeats)]
-        print(f"railbridge run (case study, 150 profiles x 81 speeds), end to end: "
-              f"{', '.join(f'{r:.1f}' for r in runs)} s; median {statistics.median(runs):.1f} s")
+        print(
+            f"railbridge run (case study, 150 profiles x 81 speeds), end to end: "
+            f"{', '.join(f'{r:.1f}' for r in runs)} s; median {statistics.median(runs):.1f} s"
+        )
         cold = [timed([exe, "version"]) for _ in range(3)]
         print(f"cold start (railbridge version): median {statistics.median(cold):.2f} s")
         parts = breakdown(work / "inproc")

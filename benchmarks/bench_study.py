@@ -45,12 +45,15 @@ def main() -> None:
     for spec in (paper, dataclasses.replace(paper, integrator="newmark"), preset("convergence")):
         p = plan(spec)
         spans = ", ".join(f"{k} m: {format_seconds(v)}" for k, v in p["seconds_by_span"].items())
-        print(f"{spec.name} preset, {spec.integrator}: {p['time_steps']:.3e} steps, "
-              f"{min(p['steps_per_second_by_span'].values()):.3e}-"
-              f"{max(p['steps_per_second_by_span'].values()):.3e} steps/s/core with "
-              f"{p['workers']} cores busy "
-              f"(calibrated on {' and '.join(p['calibration'])}) -> projected "
-              f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers", flush=True)
+        print(
+            f"{spec.name} preset, {spec.integrator}: {p['time_steps']:.3e} steps, "
+            f"{min(p['steps_per_second_by_span'].values()):.3e}-"
+            f"{max(p['steps_per_second_by_span'].values()):.3e} steps/s/core with "
+            f"{p['workers']} cores busy "
+            f"(calibrated on {' and '.join(p['calibration'])}) -> projected "
+            f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers",
+            flush=True,
+        )
         print(f"  by span: {spans}", flush=True)
         if spec is paper:
             proj = p
@@ -73,10 +76,15 @@ def main() -> None:
         with ThreadPoolExecutor(proj["workers"]) as pool:
             measured = list(pool.map(measure, picks))
         for s, el in zip(picks, measured, strict=True):
-            pr = (system_steps(paper, s) / proj["steps_per_second_by_span"][f"{s.span:g}"]
-                  + proj["setup_seconds_per_system"]) * 1.02
-            print(f"system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz (81 speeds x 150 profiles, "
-                  f"cores busy): {el:.1f} s measured, {pr:.1f} s projected ({el / pr:.2f})", flush=True)
+            pr = (
+                system_steps(paper, s) / proj["steps_per_second_by_span"][f"{s.span:g}"]
+                + proj["setup_seconds_per_system"]
+            ) * 1.02
+            print(
+                f"system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz (81 speeds x 150 profiles, "
+                f"cores busy): {el:.1f} s measured, {pr:.1f} s projected ({el / pr:.2f})",
+                flush=True,
+            )
 
     if args.skip_quick:
         return
@@ -90,8 +98,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 stats = run_study(quick, d / "q.zarr", workers=w)
                 walls[w].append(time.perf_counter() - t0)
-                task_s = float(np.nansum(xr.open_zarr(d / "q.zarr", consolidated=False)
-                                         .task_seconds.values))
+                task_s = float(np.nansum(xr.open_zarr(d / "q.zarr", consolidated=False).task_seconds.values))
                 if w == 1:
                     # Outside the tasks' own compute, after the cluster is up: scheduling,
                     # worker start-up (numba cache load), store writes and flags.
@@ -100,10 +107,14 @@ def main() -> None:
             finally:
                 shutil.rmtree(d, ignore_errors=True)
     m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
-    print(f"quick preset ({quick.n_systems} systems): 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
-          f"(medians of {args.repeats}); speed-up {m1 / m2:.2f}x")
-    print(f"quick preset, 1 worker: share of the run (after the LocalCluster is up) spent outside "
-          f"the tasks' compute: {100 * statistics.median(overhead):.1f} %")
+    print(
+        f"quick preset ({quick.n_systems} systems): 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
+        f"(medians of {args.repeats}); speed-up {m1 / m2:.2f}x"
+    )
+    print(
+        f"quick preset, 1 worker: share of the run (after the LocalCluster is up) spent outside "
+        f"the tasks' compute: {100 * statistics.median(overhead):.1f} %"
+    )
 
 
 if __name__ == "__main__":

@@ -17,8 +17,7 @@ def test_stiffness_frequency_round_trip():
     L, mu = 30.0, 9.47e5 / 30.0
     n = 800
     h = L / n
-    d2 = (np.diag(-2.0 * np.ones(n - 1)) + np.diag(np.ones(n - 2), 1)
-          + np.diag(np.ones(n - 2), -1)) / h**2
+    d2 = (np.diag(-2.0 * np.ones(n - 1)) + np.diag(np.ones(n - 2), 1) + np.diag(np.ones(n - 2), -1)) / h**2
     lam = np.linalg.eigvalsh(d2 @ d2)[0]
     f1 = math.sqrt(bending_stiffness(L, 9.47e5, 3.15) / mu * lam) / (2 * math.pi)
     assert f1 == pytest.approx(3.15, rel=2e-5)

@@ -52,16 +52,19 @@ def test_run_writes_results(tmp_path):
     np.testing.assert_array_equal(ds.peak_acceleration.values, ds2.peak_acceleration.values)
 
 
-@pytest.mark.parametrize(("text", "needle"), [
-    ("[bridge]\nspan = -30.0\n", "bridge.span"),
-    ('[train]\nname = "orient-express"\n', "unknown train"),
-    ('[analysis]\nspeeds = [10, "fast", 1]\n', "analysis.speeds"),
-    ('[irregularity]\nprofile_file = "nowhere.csv"\n', "profile_file"),
-    ("[bridge\nspan = 3\n", "malformed TOML"),
-    ("[bridge]\nspam = 3\n", "did you mean 'span'"),
-    ("[irregularity]\nwavelengths = [100.0, 2.0]\n", "wavelengths"),
-    ("[analysis]\nprofiles = -5\n", "analysis.profiles"),
-])
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[bridge]\nspan = -30.0\n", "bridge.span"),
+        ('[train]\nname = "orient-express"\n', "unknown train"),
+        ('[analysis]\nspeeds = [10, "fast", 1]\n', "analysis.speeds"),
+        ('[irregularity]\nprofile_file = "nowhere.csv"\n', "profile_file"),
+        ("[bridge\nspan = 3\n", "malformed TOML"),
+        ("[bridge]\nspam = 3\n", "did you mean 'span'"),
+        ("[irregularity]\nwavelengths = [100.0, 2.0]\n", "wavelengths"),
+        ("[analysis]\nprofiles = -5\n", "analysis.profiles"),
+    ],
+)
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, text, needle):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -76,8 +79,9 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path, text, needle):
 
 def test_profiles_command(tmp_path):
     f = tmp_path / "p.csv"
-    res = runner.invoke(app, ["profiles", "--quality", "1", "--count", "4", "--length", "200",
-                              "--seed", "5", "-o", str(f)])
+    res = runner.invoke(
+        app, ["profiles", "--quality", "1", "--count", "4", "--length", "200", "--seed", "5", "-o", str(f)]
+    )
     assert res.exit_code == 0, res.output
     data = np.genfromtxt(f, delimiter=",", names=True)
     assert data.dtype.names[0] == "x" and len(data.dtype.names) == 5
@@ -94,8 +98,13 @@ def test_trains_list():
 
 def test_csv_profile_run(tmp_path):
     x = np.arange(-250.0, 60.0, 0.25)
-    np.savetxt(tmp_path / "prof.csv", np.column_stack([x, 1e-3 * np.sin(x / 4)]), delimiter=",",
-               header="x,r", comments="")
+    np.savetxt(
+        tmp_path / "prof.csv",
+        np.column_stack([x, 1e-3 * np.sin(x / 4)]),
+        delimiter=",",
+        header="x,r",
+        comments="",
+    )
     cfg = tmp_path / "c.toml"
     cfg.write_text('[irregularity]\nprofile_file = "prof.csv"\n[analysis]\nspeeds = [50]\n')
     out = tmp_path / "o"
@@ -114,8 +123,10 @@ def test_csv_profile_run(tmp_path):
 def small_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("run")
     cfg = d / "c.toml"
-    cfg.write_text(SMALL.replace("profiles = 4", "profiles = 20").replace(
-        "start = 60", "start = 50") + "[statistics]\nresamples = 500\n")
+    cfg.write_text(
+        SMALL.replace("profiles = 4", "profiles = 20").replace("start = 60", "start = 50")
+        + "[statistics]\nresamples = 500\n"
+    )
     out = d / "out"
     res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
     assert res.exit_code == 0, res.output
@@ -125,10 +136,17 @@ def small_run(tmp_path_factory):
 def test_run_writes_statistics_outputs(small_run):
     out, text = small_run
     info = json.loads((out / "summary.json").read_text())
-    for key in ("max_mean_amplification_deflection", "max_mean_amplification_acceleration",
-                "chi_sls_deflection", "chi_sls_acceleration", "chi_ec", "required_profiles",
-                "peak_acceleration_limit_exceeded", "chi_sls_acceleration_speed",
-                "max_mean_amplification_acceleration_speed"):
+    for key in (
+        "max_mean_amplification_deflection",
+        "max_mean_amplification_acceleration",
+        "chi_sls_deflection",
+        "chi_sls_acceleration",
+        "chi_ec",
+        "required_profiles",
+        "peak_acceleration_limit_exceeded",
+        "chi_sls_acceleration_speed",
+        "max_mean_amplification_acceleration_speed",
+    ):
         assert key in info, key
     assert set(info["required_profiles"]) == {"0.5%", "1%", "2.5%", "5%"}
     rows = (out / "statistics.csv").read_text().splitlines()
@@ -159,9 +177,12 @@ def test_bootstrap_and_fit_commands(small_run):
 
 def test_adaptive_profiles(tmp_path):
     cfg = tmp_path / "a.toml"
-    cfg.write_text(SMALL.replace("profiles = 4", 'profiles = "auto"\nbatch_profiles = 8\n'
-                                 "max_profiles = 24\ncriterion = 0.05")
-                   + "[statistics]\nresamples = 300\n")
+    cfg.write_text(
+        SMALL.replace(
+            "profiles = 4", 'profiles = "auto"\nbatch_profiles = 8\nmax_profiles = 24\ncriterion = 0.05'
+        )
+        + "[statistics]\nresamples = 300\n"
+    )
     out = tmp_path / "o"
     res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
     assert res.exit_code == 0, res.output
@@ -183,8 +204,7 @@ def test_run_with_time_histories(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(SMALL)
     out = tmp_path / "out"
-    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--history", "70",
-                              "--history-profiles", "2"])
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--history", "70", "--history-profiles", "2"])
     assert res.exit_code == 0, res.output
     th = xr.open_zarr(out / "histories.zarr", group="v70")
     assert th.deflection.dims == ("time", "x", "profile")

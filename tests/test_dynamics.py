@@ -29,7 +29,8 @@ def test_auto_time_step_rule(case_bridge, railjet):
     # the default) or 50 (Newmark).
     assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (16 * 78.75))
     assert auto_time_step(case_bridge, railjet, 50.0, 2.0, integrator="newmark") == pytest.approx(
-        1 / (50 * 78.75))
+        1 / (50 * 78.75)
+    )
     # At very high speed over short wavelengths the rail excitation takes over.
     assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (16 * 200.0))
 
@@ -57,6 +58,7 @@ def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):
 def test_skipping_the_approach_matches_integrating_it(case_bridge, railjet):
     """Vehicles enter the integration at the bridge; integrating the approach too agrees."""
     from railbridge import kernel
+
     prof = harmonic_profiles(german_spectrum(1.0), 4, seed=6)
     sys = build_system(case_bridge, railjet, 70.0, 2.5e-4, 30.0, 0.5)
     ex = wheel_input(prof, sys.x0.min() - 1, case_bridge.span + 30, 0.03)
@@ -70,6 +72,7 @@ def test_skipping_the_approach_matches_integrating_it(case_bridge, railjet):
 def _vehicle_state_after(sys, ex, s0):
     """Newmark on the rigid approach (vehicles only), dense, to read back the state."""
     from railbridge.system import assemble, force
+
     u, v, a = (x.copy() for x in s0[:3])
     dt = sys.dt
     for step in range(1, sys.n_steps + 1):

@@ -46,17 +46,27 @@ def test_phi_and_chi_ec():
     assert float(chi_ec(10.0, 16.5, 90.0)) == pytest.approx(1.62, abs=0.005)
     # alpha = v / 22 below 22 m/s
     assert float(irregularity_factor(10.0, 8.0, 11.0)) == pytest.approx(
-        0.5 * float(irregularity_factor(10.0, 8.0, 30.0)))
+        0.5 * float(irregularity_factor(10.0, 8.0, 30.0))
+    )
     assert float(chi_ec(10.0, 8.0, 90.0, careful_maintenance=True)) == pytest.approx(
-        1 + 0.5 * float(irregularity_factor(10.0, 8.0, 90.0)))
+        1 + 0.5 * float(irregularity_factor(10.0, 8.0, 90.0))
+    )
 
 
 def test_eurocode_cli_json():
     res = CliRunner().invoke(app, ["eurocode", "--span", "20", "--frequency", "6", "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(res.output)
-    for key in ("frequency_lower", "frequency_upper", "damping_steel", "damping_prestressed",
-                "damping_reinforced", "additional_damping", "phi", "chi_ec"):
+    for key in (
+        "frequency_lower",
+        "frequency_upper",
+        "damping_steel",
+        "damping_prestressed",
+        "damping_reinforced",
+        "additional_damping",
+        "phi",
+        "chi_ec",
+    ):
         assert key in data
     assert data["frequency_upper"] == pytest.approx(10.08, abs=0.005)
     assert data["damping_steel"] == pytest.approx(0.005)

@@ -8,9 +8,18 @@ from typer.testing import CliRunner
 from railbridge.cli import app
 from railbridge.study import StudySpec, run_study, study_status, verify_store
 
-SPEC = StudySpec(name="faults", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
-                 damping=("prestressed",), qualities=(0.5, 1.0), speeds=(60.0, 85.0),
-                 profiles=20, harmonics=100, resamples=100)
+SPEC = StudySpec(
+    name="faults",
+    spans=(15.0, 25.0),
+    n_frequencies=1,
+    n_masses=1,
+    damping=("prestressed",),
+    qualities=(0.5, 1.0),
+    speeds=(60.0, 85.0),
+    profiles=20,
+    harmonics=100,
+    resamples=100,
+)
 
 
 def _load(path):
@@ -25,8 +34,13 @@ def clean(tmp_path_factory):
 
 
 def _same(a, b, where=None):
-    for name in ("peak_acceleration", "peak_deflection", "chi_sls_acceleration",
-                 "required_profiles_mean_acceleration", "done"):
+    for name in (
+        "peak_acceleration",
+        "peak_deflection",
+        "chi_sls_acceleration",
+        "required_profiles_mean_acceleration",
+        "done",
+    ):
         x, y = a[name], b[name]
         if where is not None:
             x, y = x.where(where), y.where(where)
@@ -57,13 +71,14 @@ def test_disk_error_is_reported_and_earlier_regions_survive(tmp_path, monkeypatc
     assert verify_store(store)["problems"] == []
     # The CLI says so in one line and exits 1; the region is still missing.
     cfg = tmp_path / "faults.toml"
-    cfg.write_text('name = "faults"\n[grid]\nspans = [15.0, 25.0]\nfrequencies = 1\nmasses = 1\n'
-                   'damping = ["prestressed"]\nqualities = [0.5, 1.0]\n[analysis]\n'
-                   'speeds = [60.0, 85.0]\nprofiles = 20\n[irregularity]\nharmonics = 100\n'
-                   '[statistics]\nresamples = 100\n')
+    cfg.write_text(
+        'name = "faults"\n[grid]\nspans = [15.0, 25.0]\nfrequencies = 1\nmasses = 1\n'
+        'damping = ["prestressed"]\nqualities = [0.5, 1.0]\n[analysis]\n'
+        "speeds = [60.0, 85.0]\nprofiles = 20\n[irregularity]\nharmonics = 100\n"
+        "[statistics]\nresamples = 100\n"
+    )
     cli_store = tmp_path / "cli.zarr"
-    out = CliRunner().invoke(app, ["study", "run", str(cfg), "--store", str(cli_store),
-                                   "--workers", "1"])
+    out = CliRunner().invoke(app, ["study", "run", str(cfg), "--store", str(cli_store), "--workers", "1"])
     assert out.exit_code == 1
     assert "failed" in out.output and "No space left on device" in out.output
     # Fixed: resuming completes the store and matches the clean run.

@@ -17,33 +17,71 @@ from railbridge.trains import load_train
 RUN = {
     "bridge": {"span": 30.0, "mass": 9.47e5, "frequency": 3.15, "damping": 0.01, "modes": 5},
     "train": {"name": "railjet", "model": "interaction"},
-    "irregularity": {"psd": "german", "quality": 1.0, "harmonics": 1000,
-                     "wavelengths": [2.0, 100.0]},
-    "analysis": {"speeds": {"start": 10.0, "stop": 90.0, "step": 1.0}, "profiles": 150, "seed": 2019,
-                 "time_step": "auto", "approach": 10.0, "free_vibration": 1.0, "points": 61},
+    "irregularity": {"psd": "german", "quality": 1.0, "harmonics": 1000, "wavelengths": [2.0, 100.0]},
+    "analysis": {
+        "speeds": {"start": 10.0, "stop": 90.0, "step": 1.0},
+        "profiles": 150,
+        "seed": 2019,
+        "time_step": "auto",
+        "approach": 10.0,
+        "free_vibration": 1.0,
+        "points": 61,
+    },
     "statistics": {"pf": 1e-3, "resamples": 5000},
 }
-TRAIN = {"name": "t", "vehicles": [
-    {"kind": "moving-force", "length": 20.0, "axles": [2.0, 18.0], "loads": [1.5e5, 1.5e5]},
-    {"kind": "sprung-mass", "length": 5.0, "axles": [2.5], "mass": 5750.0,
-     "stiffness": 1.595e6, "damping": 0.0},
-    {"kind": "rail-vehicle", "length": 26.5, "front_overhang": 2.5, "pivot_distance": 19.0,
-     "wheelbase": 2.5, "body_mass": 34518.0, "body_pitch_inertia": 2.12e6, "bogie_mass": 2615.0,
-     "bogie_pitch_inertia": 1476.0, "wheelset_mass": 1813.0, "primary_stiffness": 2.4e6,
-     "primary_damping": 8e3, "secondary_stiffness": 0.86e6, "secondary_damping": 40e3,
-     "count": 2}]}
-STUDY = {"preset": "quick", "grid": {"spans": [10.0, 20.0], "frequencies": 2, "masses": 1,
-                                     "damping": ["steel"], "qualities": [0.5]},
-         "analysis": {"speeds": {"start": 40, "stop": 90, "step": 10}, "profiles": 20}}
+TRAIN = {
+    "name": "t",
+    "vehicles": [
+        {"kind": "moving-force", "length": 20.0, "axles": [2.0, 18.0], "loads": [1.5e5, 1.5e5]},
+        {
+            "kind": "sprung-mass",
+            "length": 5.0,
+            "axles": [2.5],
+            "mass": 5750.0,
+            "stiffness": 1.595e6,
+            "damping": 0.0,
+        },
+        {
+            "kind": "rail-vehicle",
+            "length": 26.5,
+            "front_overhang": 2.5,
+            "pivot_distance": 19.0,
+            "wheelbase": 2.5,
+            "body_mass": 34518.0,
+            "body_pitch_inertia": 2.12e6,
+            "bogie_mass": 2615.0,
+            "bogie_pitch_inertia": 1476.0,
+            "wheelset_mass": 1813.0,
+            "primary_stiffness": 2.4e6,
+            "primary_damping": 8e3,
+            "secondary_stiffness": 0.86e6,
+            "secondary_damping": 40e3,
+            "count": 2,
+        },
+    ],
+}
+STUDY = {
+    "preset": "quick",
+    "grid": {"spans": [10.0, 20.0], "frequencies": 2, "masses": 1, "damping": ["steel"], "qualities": [0.5]},
+    "analysis": {"speeds": {"start": 40, "stop": 90, "step": 10}, "profiles": 20},
+}
 
 # Deterministic in CI (a fixed set of examples), exploring new ones on developers' machines.
-SETTINGS = settings(max_examples=int(os.environ.get("RAILBRIDGE_FUZZ_EXAMPLES", "150")),
-                    deadline=None, derandomize=os.environ.get("CI") == "true",
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-junk = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
-                 st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
-                 st.lists(st.floats(-1e3, 1e3), max_size=4),
-                 st.fixed_dictionaries({"x": st.integers(0, 3)}))
+SETTINGS = settings(
+    max_examples=int(os.environ.get("RAILBRIDGE_FUZZ_EXAMPLES", "150")),
+    deadline=None,
+    derandomize=os.environ.get("CI") == "true",
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+junk = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.lists(st.floats(-1e3, 1e3), max_size=4),
+    st.fixed_dictionaries({"x": st.integers(0, 3)}),
+)
 
 
 def _paths(d, prefix=()):
@@ -91,6 +129,7 @@ def _text(doc, draw_cut=None):
         if isinstance(x, list):
             return [clean(v) for v in x if v is not None]
         return x
+
     return tomli_w.dumps(clean(doc))
 
 

@@ -53,11 +53,20 @@ def test_study_stores_warnings_per_system(tmp_path):
 
     from railbridge.study import StudySpec, run_study, study_status
 
-    spec = StudySpec(name="w", spans=(10.0,), n_frequencies=1, n_masses=1, damping=("steel",),
-                     qualities=(1.0,), speeds=(60.0,), profiles=20, harmonics=50, resamples=50,
-                     modes=1)
+    spec = StudySpec(
+        name="w",
+        spans=(10.0,),
+        n_frequencies=1,
+        n_masses=1,
+        damping=("steel",),
+        qualities=(1.0,),
+        speeds=(60.0,),
+        profiles=20,
+        harmonics=50,
+        resamples=50,
+        modes=1,
+    )
     run_study(spec, tmp_path / "w.zarr", workers=1)
-    notes = json.loads(str(xr.open_zarr(tmp_path / "w.zarr", consolidated=False)
-                           .warnings.values.ravel()[0]))
+    notes = json.loads(str(xr.open_zarr(tmp_path / "w.zarr", consolidated=False).warnings.values.ravel()[0]))
     assert any("30 Hz" in n for n in notes)
     assert study_status(tmp_path / "w.zarr")["with_warnings"] == 1

@@ -10,8 +10,7 @@ from railbridge.trains import Train, get_train
 from railbridge.vehicles import MovingForce, RailVehicle, SprungMass
 
 
-def _setup(bridge, train, speed, profiles, dt, approach=5.0, free=0.1, integrator="newmark",
-           points=21):
+def _setup(bridge, train, speed, profiles, dt, approach=5.0, free=0.1, integrator="newmark", points=21):
     sys = build_system(bridge, train, speed, dt, approach, free, integrator=integrator)
     ex = wheel_input(profiles, sys.x0.min() - 1, bridge.span + 30, 0.05)
     return sys, ex, initial_state(sys, profiles, ex), np.linspace(0, bridge.span, points)
@@ -41,8 +40,10 @@ def test_kernel_matches_numpy_railjet(case_bridge):
 
 def test_kernel_matches_numpy_mixed_train(case_bridge):
     coach = get_train("railjet").vehicles[1]
-    train = Train("mixed", (MovingForce(10.0, (2.0, 8.0), (1e5, 1.2e5)),
-                            SprungMass(6.0, 3.0, 8000.0, 2e6, 3e4, 500.0), coach))
+    train = Train(
+        "mixed",
+        (MovingForce(10.0, (2.0, 8.0), (1e5, 1.2e5)), SprungMass(6.0, 3.0, 8000.0, 2e6, 3e4, 500.0), coach),
+    )
     x = np.linspace(-80, 60, 300)
     prof = TabulatedProfile(x, 1e-3 * np.sin(x / 3.0), "cubic")
     _compare(case_bridge, train, 45.0, prof, 1e-3)
@@ -50,8 +51,7 @@ def test_kernel_matches_numpy_mixed_train(case_bridge):
 
 def test_kernel_drops_vehicles_that_left(case_bridge):
     # A long free vibration: vehicles leave and are dropped; results still agree.
-    v = RailVehicle(26.5, 2.5, 19.0, 2.5, 34518.0, 2.12e6, 2615.0, 1476.0, 1813.0,
-                    2.4e6, 8e3, 0.86e6, 40e3)
+    v = RailVehicle(26.5, 2.5, 19.0, 2.5, 34518.0, 2.12e6, 2615.0, 1476.0, 1813.0, 2.4e6, 8e3, 0.86e6, 40e3)
     train = Train("3", (v, v, v))
     prof = harmonic_profiles(german_spectrum(0.0), 2, seed=9)
     _compare(case_bridge, train, 80.0, prof, 2e-3, approach=0.0, free=0.5)
@@ -60,6 +60,7 @@ def test_kernel_drops_vehicles_that_left(case_bridge):
 @pytest.mark.parametrize("speed", [15.0, 90.0])
 def test_simulate_backends_agree(case_bridge, speed):
     from railbridge.simulate import simulate
+
     train = Train("two", get_train("railjet").vehicles[:2])
     prof = harmonic_profiles(german_spectrum(1.0), 2, seed=1)
     a = simulate(case_bridge, train, [speed], prof, backend="numpy", time_step=2e-3, approach=2.0)
@@ -84,13 +85,18 @@ def test_early_end_of_free_vibration_changes_no_peak(case_bridge):
     train = Train("two", get_train("railjet").vehicles[:2])
     prof = harmonic_profiles(german_spectrum(1.0), 4, seed=8)
     # 50 m/s is far from resonance, so the free vibration after the train is small.
-    sys, ex, s0, pts = _setup(case_bridge, train, 50.0, prof, 1e-3, free=2.0,
-                              integrator="exact-modal")
+    sys, ex, s0, pts = _setup(case_bridge, train, 50.0, prof, 1e-3, free=2.0, integrator="exact-modal")
     short = kernel.integrate(sys, ex, s0, pts)
     full = kernel.integrate(sys, ex, s0, pts, record=True)
     assert short["steps"] < 0.9 * sys.n_steps and full["steps"] == sys.n_steps
-    for key in ("peak_deflection", "peak_acceleration", "deflection_point", "deflection_time",
-                "acceleration_point", "acceleration_time"):
+    for key in (
+        "peak_deflection",
+        "peak_acceleration",
+        "deflection_point",
+        "deflection_time",
+        "acceleration_point",
+        "acceleration_time",
+    ):
         np.testing.assert_array_equal(short[key], full[key])
 
 
@@ -99,8 +105,9 @@ def test_peak_bound_never_skips_a_peak(case_bridge):
     the dense path searches every point at every step: identical peaks and places."""
     train = Train("one", get_train("railjet").vehicles[1:2])
     prof = harmonic_profiles(german_spectrum(1.0), 5, seed=2)
-    sys, ex, s0, pts = _setup(case_bridge, train, 83.0, prof, 2e-3, 0.0, 0.3,
-                              integrator="exact-modal", points=61)
+    sys, ex, s0, pts = _setup(
+        case_bridge, train, 83.0, prof, 2e-3, 0.0, 0.3, integrator="exact-modal", points=61
+    )
     a = integrate_numpy(sys, ex, s0, pts)
     b = kernel.integrate(sys, ex, s0, pts)
     for key in ("deflection_point", "acceleration_point"):

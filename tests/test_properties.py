@@ -25,8 +25,12 @@ def _dyn(th):
 
 
 @FAST
-@given(speed=st.floats(20.0, 90.0), quality=st.floats(0.0, 1.0), seed=st.integers(0, 2**31),
-       factor=st.floats(0.3, 3.0))
+@given(
+    speed=st.floats(20.0, 90.0),
+    quality=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**31),
+    factor=st.floats(0.3, 3.0),
+)
 def test_linear_in_the_irregularity(speed, quality, seed, factor):
     prof = harmonic_profiles(german_spectrum(quality), 2, 200, seed)
     kw = dict(points=[6.25, 12.5], approach=5.0, free_vibration=0.2, time_step=1e-3)
@@ -41,9 +45,11 @@ def test_linear_in_the_irregularity(speed, quality, seed, factor):
 def test_superposition_of_two_profiles(speed, seeds):
     p1 = harmonic_profiles(german_spectrum(1.0), 1, 150, seeds[0])
     p2 = harmonic_profiles(german_spectrum(0.0), 1, 150, seeds[1])  # same band: same grid
-    both = HarmonicProfiles(np.concatenate([p1.omega, p2.omega]),
-                            np.concatenate([p1.amplitude, p2.amplitude]),
-                            np.concatenate([p1.phase, p2.phase], axis=1))
+    both = HarmonicProfiles(
+        np.concatenate([p1.omega, p2.omega]),
+        np.concatenate([p1.amplitude, p2.amplitude]),
+        np.concatenate([p1.phase, p2.phase], axis=1),
+    )
     kw = dict(points=[12.5], approach=3.0, free_vibration=0.1, time_step=1e-3)
     w1, a1 = _dyn(time_history(BRIDGE, TWO, speed, p1, **kw))
     w2, a2 = _dyn(time_history(BRIDGE, TWO, speed, p2, **kw))
@@ -58,8 +64,17 @@ def test_symmetric_train_gives_time_mirrored_quasi_static_response():
     L = BRIDGE.span
     train = Train("sym", (MovingForce(30.0, (2.0, 5.0, 25.0, 28.0), (1e5, 2e5, 2e5, 1e5)),))
     v, dt = 0.5, 0.01
-    th = time_history(BRIDGE, train, v, None, points=[L / 4, 3 * L / 4], time_step=dt,
-                      approach=0.0, free_vibration=0.0, model="moving-force")
+    th = time_history(
+        BRIDGE,
+        train,
+        v,
+        None,
+        points=[L / 4, 3 * L / 4],
+        time_step=dt,
+        approach=0.0,
+        free_vibration=0.0,
+        model="moving-force",
+    )
     t = th.time.values
     t_mid = (L / 2 + 13.0) / v  # first axle at L/2 + half the axle spread
     k = int(round(2 * t_mid / dt))
@@ -91,8 +106,9 @@ def test_energy_balance_undamped_moving_forces():
     sum over the steps."""
     bridge = Bridge(20.0, 4e5, 5.0, 0.0, 4)
     train = Train("mf", (MovingForce(20.0, (2.0, 6.0, 14.0, 18.0), (1.5e5,) * 4),))
-    sys = build_system(bridge, train, 37.0, 4.0 / 37.0 / 100, approach=0.0, free_vibration=0.5,
-                       integrator="newmark")
+    sys = build_system(
+        bridge, train, 37.0, 4.0 / 37.0 / 100, approach=0.0, free_vibration=0.5, integrator="newmark"
+    )
     ex = wheel_input(None, -40.0, 60.0, 0.5)
     out = integrate_numpy(sys, ex, initial_state(sys, None, ex), np.linspace(0, 20, 5), record=True)
     q, qd = out["history"][:, 0, :, 0], out["history"][:, 1, :, 0]
@@ -100,8 +116,9 @@ def test_energy_balance_undamped_moving_forces():
     energy = 0.5 * m * (qd**2 + (w * q) ** 2).sum(axis=1)
     t = sys.times
     forces = np.array([sys.mode_shapes(sys.x0 + sys.speed * ti).T @ sys.static_loads for ti in t])
-    work = np.concatenate([[0.0], np.cumsum(0.5 * ((forces[1:] + forces[:-1])
-                                                   * (q[1:] - q[:-1])).sum(axis=1))])
+    work = np.concatenate(
+        [[0.0], np.cumsum(0.5 * ((forces[1:] + forces[:-1]) * (q[1:] - q[:-1])).sum(axis=1))]
+    )
     np.testing.assert_allclose(energy, work, rtol=1e-9, atol=1e-12 * energy.max())
     gone = t > (20.0 + 16.0) / 37.0 + 2e-3
     assert np.ptp(energy[gone]) < 1e-10 * energy[gone].mean()

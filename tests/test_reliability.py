@@ -73,8 +73,10 @@ def one_error_line(text: str) -> str:
 
 def strict_json(path):
     """Parse JSON refusing NaN and Infinity (what other JSON readers do)."""
+
     def bad(token):
         raise ValueError(f"not JSON: {token}")
+
     return json.loads(path.read_text(), parse_constant=bad)
 
 
@@ -88,6 +90,7 @@ def unsorted_run(tmp_path_factory):
 
 
 # --- Wrong results ---------------------------------------------------------------------
+
 
 def test_three_speeds_are_three_speeds(tmp_path):
     (tmp_path / "c.toml").write_text("[analysis]\nspeeds = [50, 60, 70]\n")
@@ -123,8 +126,11 @@ def test_one_number_for_the_required_profiles(unsorted_run):
     d, _ = unsorted_run
     info = strict_json(d / "out" / "summary.json")
     ds = xr.open_zarr(d / "out" / "results.zarr").load()
-    store = max(float(ds[f"required_profiles_{s}_{q}"].sel(slope_limit=0.01).max())
-                for s in ("mean", "std") for q in ("deflection", "acceleration"))
+    store = max(
+        float(ds[f"required_profiles_{s}_{q}"].sel(slope_limit=0.01).max())
+        for s in ("mean", "std")
+        for q in ("deflection", "acceleration")
+    )
     assert info["required_profiles"]["1%"] == store
     boot = []
     for q in ("deflection", "acceleration"):
@@ -137,12 +143,15 @@ def test_one_number_for_the_required_profiles(unsorted_run):
     assert "largest required resample size" in info["required_profiles_definition"]
 
 
-@pytest.mark.parametrize("extra, reason", [
-    ('[train]\nmodel = "moving-force"\n', "no spread"),
-    ("[irregularity]\namplitude = 0.0\n", "no spread"),
-    ("[analysis]\nprofiles = 1\n", "1 profile"),
-    ("[analysis]\nprofiles = 10\n", "needs at least 20"),
-])
+@pytest.mark.parametrize(
+    "extra, reason",
+    [
+        ('[train]\nmodel = "moving-force"\n', "no spread"),
+        ("[irregularity]\namplitude = 0.0\n", "no spread"),
+        ("[analysis]\nprofiles = 1\n", "1 profile"),
+        ("[analysis]\nprofiles = 10\n", "needs at least 20"),
+    ],
+)
 def test_statistics_that_cannot_be_estimated_say_so(tmp_path, extra, reason):
     base = SMALL.replace("speeds = [70, 50, 60, 60]", "speeds = [60, 70]")
     for section in ("[train]", "[irregularity]", "[analysis]"):
@@ -173,14 +182,18 @@ def test_statistics_that_cannot_be_estimated_say_so(tmp_path, extra, reason):
 def test_points_must_include_midspan(tmp_path):
     (tmp_path / "c.toml").write_text("[analysis]\npoints = 2\n")
     for cmd in ("check", "run"):
-        code, text = main(cmd, tmp_path / "c.toml", "-o", tmp_path / "o") if cmd == "run" else \
-            main(cmd, tmp_path / "c.toml")
+        code, text = (
+            main(cmd, tmp_path / "c.toml", "-o", tmp_path / "o")
+            if cmd == "run"
+            else main(cmd, tmp_path / "c.toml")
+        )
         assert code == 2
         assert "points" in one_error_line(text)
     assert not (tmp_path / "o").exists()
 
 
 # --- Lost or mixed output --------------------------------------------------------------
+
 
 def test_output_folder_is_one_unit(unsorted_run, tmp_path):
     d, _ = unsorted_run
@@ -214,9 +227,10 @@ def test_concurrent_run_into_one_folder_is_refused(tmp_path):
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         import socket
-        (tmp_path / "o.lock").write_text(json.dumps({"pid": sleeper.pid,
-                                                     "host": socket.gethostname(),
-                                                     "heartbeat": 4e9}))
+
+        (tmp_path / "o.lock").write_text(
+            json.dumps({"pid": sleeper.pid, "host": socket.gethostname(), "heartbeat": 4e9})
+        )
         (tmp_path / "c.toml").write_text("[analysis]\nspeeds = [60]\nprofiles = 2\n")
         code, text = main("run", tmp_path / "c.toml", "-o", tmp_path / "o")
         assert code == 2 and "another railbridge run" in one_error_line(text)
@@ -230,7 +244,8 @@ def test_concurrent_run_into_one_folder_is_refused(tmp_path):
 
 def test_saved_config_reproduces_the_run_from_anywhere(tmp_path):
     (tmp_path / "cfg").mkdir()
-    (tmp_path / "cfg" / "train.toml").write_text(textwrap.dedent("""
+    (tmp_path / "cfg" / "train.toml").write_text(
+        textwrap.dedent("""
         name = "two cars"
         [[vehicles]]
         kind = "moving-force"
@@ -238,15 +253,18 @@ def test_saved_config_reproduces_the_run_from_anywhere(tmp_path):
         axles = [2.0, 18.0]
         loads = [1.5e5, 1.5e5]
         count = 2
-        """))
-    (tmp_path / "cfg" / "c.toml").write_text(textwrap.dedent("""
+        """)
+    )
+    (tmp_path / "cfg" / "c.toml").write_text(
+        textwrap.dedent("""
         [train]
         file = "train.toml"
         model = "moving-force"
         [analysis]
         speeds = [40, 60]
         profiles = 0
-        """))
+        """)
+    )
     code, text = main("run", "cfg/c.toml", "-o", "out", cwd=tmp_path)
     assert code == 0, text
     elsewhere = tmp_path / "elsewhere"
@@ -278,6 +296,7 @@ def test_sigterm_while_writing_leaves_no_scratch(tmp_path):
 
 # --- Crashes, and one-line errors ------------------------------------------------------
 
+
 def test_entry_point_in_a_subprocess(tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
     res = subprocess.run([exe, "run", "--history", "abc"], capture_output=True, text=True)
@@ -298,8 +317,7 @@ def test_unexpected_error_is_one_line_and_a_log(tmp_path):
         sys.argv = ["railbridge", "run"]
         cli.main()
         """)
-    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         timeout=120)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert res.returncode == 1
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "internal error" in lines[0] and "Traceback" not in res.stderr
@@ -308,10 +326,13 @@ def test_unexpected_error_is_one_line_and_a_log(tmp_path):
     os.unlink(log)
 
 
-@pytest.mark.parametrize("config", [
-    '[irregularity]\npsd = "none"\n[analysis]\nspeeds = [60, 70]\n',
-    '[analysis]\nspeeds = [60, 70]\nprofiles = 0\n',
-])
+@pytest.mark.parametrize(
+    "config",
+    [
+        '[irregularity]\npsd = "none"\n[analysis]\nspeeds = [60, 70]\n',
+        "[analysis]\nspeeds = [60, 70]\nprofiles = 0\n",
+    ],
+)
 def test_documented_perfect_rail_runs_complete(tmp_path, config):
     (tmp_path / "c.toml").write_text(config)
     code, text = main("check", tmp_path / "c.toml")
@@ -323,11 +344,14 @@ def test_documented_perfect_rail_runs_complete(tmp_path, config):
     assert "no random profiles" in info["not_estimable"]["chi_sls_acceleration"]
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--history", "1000"], "--history"),
-    (["--history", "60", "--history-profiles", "500"], "--history-profiles"),
-    (["--workers", "0"], "workers"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--history", "1000"], "--history"),
+        (["--history", "60", "--history-profiles", "500"], "--history-profiles"),
+        (["--workers", "0"], "workers"),
+    ],
+)
 def test_options_are_checked_before_computing(tmp_path, args, needle):
     code, text = main("run", "-o", tmp_path / "o", *args)
     assert code == 2 and needle in one_error_line(text)
@@ -351,10 +375,14 @@ def test_config_files_that_are_not_text(tmp_path, content):
 
 # --- Cost guards -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("config, needle", [
-    ("[irregularity]\nharmonics = 100000\n[analysis]\nprofiles = 1000000\n", "GiB"),
-    ("[analysis]\ntime_step = 1e-310\n", "time steps per speed"),
-])
+
+@pytest.mark.parametrize(
+    "config, needle",
+    [
+        ("[irregularity]\nharmonics = 100000\n[analysis]\nprofiles = 1000000\n", "GiB"),
+        ("[analysis]\ntime_step = 1e-310\n", "time steps per speed"),
+    ],
+)
 def test_runs_that_cannot_fit_are_refused_up_front(tmp_path, config, needle):
     import time
 
@@ -373,13 +401,17 @@ def test_check_reports_the_estimate():
 
 # --- Plausibility warnings -------------------------------------------------------------
 
-@pytest.mark.parametrize("config, needle", [
-    ("[analysis]\nspeeds = [200, 250]\n", "km/h"),
-    ("[bridge]\nmass = 3.1e4\n", "mass per length"),
-    ("[bridge]\ndamping = 0.2\n", "damping ratio"),
-    ("[bridge]\nfrequency = 40.0\n", "Figure 6.10"),
-    ("[bridge]\nmodes = 2\n", "EN 1991-2 §6.4.6.3.3(3)"),
-])
+
+@pytest.mark.parametrize(
+    "config, needle",
+    [
+        ("[analysis]\nspeeds = [200, 250]\n", "km/h"),
+        ("[bridge]\nmass = 3.1e4\n", "mass per length"),
+        ("[bridge]\ndamping = 0.2\n", "damping ratio"),
+        ("[bridge]\nfrequency = 40.0\n", "Figure 6.10"),
+        ("[bridge]\nmodes = 2\n", "EN 1991-2 §6.4.6.3.3(3)"),
+    ],
+)
 def test_plausibility_warnings(tmp_path, config, needle):
     (tmp_path / "c.toml").write_text(config)
     code, text = main("check", tmp_path / "c.toml")
@@ -387,8 +419,9 @@ def test_plausibility_warnings(tmp_path, config, needle):
 
 
 def test_plausibility_warnings_are_stored_with_the_results(tmp_path):
-    (tmp_path / "c.toml").write_text("[bridge]\ndamping = 0.15\n[analysis]\nspeeds = [50, 60]\n"
-                                     "profiles = 2\n")
+    (tmp_path / "c.toml").write_text(
+        "[bridge]\ndamping = 0.15\n[analysis]\nspeeds = [50, 60]\nprofiles = 2\n"
+    )
     code, text = main("run", tmp_path / "c.toml", "-o", tmp_path / "o")
     assert code == 0, text
     info = strict_json(tmp_path / "o" / "summary.json")
@@ -397,6 +430,7 @@ def test_plausibility_warnings_are_stored_with_the_results(tmp_path):
 
 
 # --- A small fuzzer of run: whatever check accepts, run finishes -----------------------
+
 
 def _random_config(rng):
     span = float(rng.choice([5.0, 12.0, 20.0]))
@@ -409,10 +443,10 @@ def _random_config(rng):
         damping = {float(rng.uniform(0, 0.2)):.3g}
         modes = {int(rng.integers(1, 6))}
         [train]
-        name = "{rng.choice(['railjet', 'hslm-a1'])}"
-        model = "{rng.choice(['interaction', 'moving-force'])}"
+        name = "{rng.choice(["railjet", "hslm-a1"])}"
+        model = "{rng.choice(["interaction", "moving-force"])}"
         [irregularity]
-        psd = "{rng.choice(['german', 'fra', 'none'])}"
+        psd = "{rng.choice(["german", "fra", "none"])}"
         harmonics = {int(rng.integers(1, 60))}
         [analysis]
         speeds = {speeds}
@@ -452,18 +486,24 @@ def test_outputs_marker_names_the_run(unsorted_run):
 
 def test_bootstrap_fit_and_figures_on_the_wrong_folder(unsorted_run, tmp_path):
     d, _ = unsorted_run
-    for args in (["bootstrap", tmp_path], ["fit", tmp_path], ["study", "figures", tmp_path],
-                 ["study", "figures", d / "out" / "results.zarr"],
-                 ["study", "status", d / "out" / "results.zarr"],
-                 ["bootstrap", d / "out", "--speed", 300], ["fit", d / "out", "--speed", 10]):
+    for args in (
+        ["bootstrap", tmp_path],
+        ["fit", tmp_path],
+        ["study", "figures", tmp_path],
+        ["study", "figures", d / "out" / "results.zarr"],
+        ["study", "status", d / "out" / "results.zarr"],
+        ["bootstrap", d / "out", "--speed", 300],
+        ["fit", d / "out", "--speed", 10],
+    ):
         code, text = main(*args)
         assert code == 2, (args, text)
         one_error_line(text)
 
 
 def test_diverging_run_names_the_implausible_input(tmp_path):
-    (tmp_path / "c.toml").write_text("[irregularity]\namplitude = 1e6\n[analysis]\n"
-                                     "speeds = [60]\nprofiles = 2\n")
+    (tmp_path / "c.toml").write_text(
+        "[irregularity]\namplitude = 1e6\n[analysis]\nspeeds = [60]\nprofiles = 2\n"
+    )
     code, text = main("run", tmp_path / "c.toml", "-o", tmp_path / "o")
     assert code == 2
     assert "diverged" in text and "implausible input: irregularity.amplitude" in text
@@ -471,10 +511,14 @@ def test_diverging_run_names_the_implausible_input(tmp_path):
 
 
 def test_importing_plots_keeps_the_users_backend():
-    code = ("import matplotlib; import railbridge.plots; "
-            "print(matplotlib.get_backend())")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env={**os.environ, "MPLBACKEND": "svg"}, timeout=120)
+    code = "import matplotlib; import railbridge.plots; print(matplotlib.get_backend())"
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "MPLBACKEND": "svg"},
+        timeout=120,
+    )
     assert res.returncode == 0 and res.stdout.strip().lower() == "svg", res.stderr
 
 
@@ -483,8 +527,10 @@ def test_units_in_messages_come_from_the_field(tmp_path):
     (tmp_path / "c.toml").write_text("[bridge]\ndamping = 2.0\n")
     code, text = main("check", tmp_path / "c.toml")
     assert code == 2 and one_error_line(text).endswith("[ratio, 0.01 = 1 %]")
-    (tmp_path / "t.toml").write_text('name = "t"\n[[vehicles]]\nkind = "sprung-mass"\n'
-                                     "length = 5.0\naxles = [2.0]\nmass = 5750.0\n"
-                                     "stiffness = 1.6e6\ndamping = -3.0\n")
+    (tmp_path / "t.toml").write_text(
+        'name = "t"\n[[vehicles]]\nkind = "sprung-mass"\n'
+        "length = 5.0\naxles = [2.0]\nmass = 5750.0\n"
+        "stiffness = 1.6e6\ndamping = -3.0\n"
+    )
     code, text = main("trains", "show", tmp_path / "t.toml")
     assert code == 2 and one_error_line(text).endswith("[N s/m]")

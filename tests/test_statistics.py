@@ -20,8 +20,9 @@ from railbridge.statistics import (
 
 
 def _peaks(x: np.ndarray) -> xr.DataArray:
-    return xr.DataArray(x, dims=("speed", "profile"),
-                        coords={"speed": np.arange(x.shape[0], dtype=float) + 10.0})
+    return xr.DataArray(
+        x, dims=("speed", "profile"), coords={"speed": np.arange(x.shape[0], dtype=float) + 10.0}
+    )
 
 
 def test_paper_worked_example_required_sizes():
@@ -91,8 +92,7 @@ def test_fits_recover_known_parameters():
 def test_chi_square_p_values_uniform_under_the_null():
     # Under a correct model the p-values are ~uniform: about 5 % fall below 0.05.
     rng = np.random.default_rng(13)
-    p = [chi_square_test(rng.normal(0, 1, 150), scipy.stats.norm, (0.0, 1.0), 0)[1]
-         for _ in range(400)]
+    p = [chi_square_test(rng.normal(0, 1, 150), scipy.stats.norm, (0.0, 1.0), 0)[1] for _ in range(400)]
     assert 0.02 < np.mean(np.array(p) < 0.05) < 0.09
 
 
@@ -151,8 +151,7 @@ def test_gev_fit_at_least_as_likely_as_scipy(seed):
     from railbridge.statistics import fit_gev
 
     rng = np.random.default_rng(seed)
-    x = 4e-3 + 1e-4 * scipy.stats.genextreme.rvs(rng.uniform(-0.3, 0.4), size=150,
-                                                  random_state=rng)
+    x = 4e-3 + 1e-4 * scipy.stats.genextreme.rvs(rng.uniform(-0.3, 0.4), size=150, random_state=rng)
     ours = fit_gev(x)
     ref = scipy.stats.genextreme.fit(x)
     ll = scipy.stats.genextreme.logpdf

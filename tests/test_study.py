@@ -26,9 +26,19 @@ from railbridge.study import (
     verify_store,
 )
 
-TINY = StudySpec(name="tiny", spans=(15.0, 25.0), n_frequencies=1, n_masses=1,
-                 damping=("prestressed",), qualities=(0.5, 1.0), speeds=(50.0, 70.0, 90.0),
-                 profiles=20, harmonics=100, resamples=100, train="railjet")
+TINY = StudySpec(
+    name="tiny",
+    spans=(15.0, 25.0),
+    n_frequencies=1,
+    n_masses=1,
+    damping=("prestressed",),
+    qualities=(0.5, 1.0),
+    speeds=(50.0, 70.0, 90.0),
+    profiles=20,
+    harmonics=100,
+    resamples=100,
+    train="railjet",
+)
 
 TINY_TOML = textwrap.dedent("""
     name = "tiny"
@@ -78,10 +88,19 @@ def test_sigkill_and_resume_gives_identical_store(tmp_path):
     study = tmp_path / "tiny.toml"
     study.write_text(TINY_TOML)
     killed, clean = tmp_path / "killed.zarr", tmp_path / "clean.zarr"
-    cmd = [sys.executable, "-m", "railbridge.cli", "study", "run", str(study), "--store",
-           str(killed), "--workers", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "railbridge.cli",
+        "study",
+        "run",
+        str(study),
+        "--store",
+        str(killed),
+        "--workers",
+        "1",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.time() + 240
         while time.time() < deadline:
@@ -130,15 +149,32 @@ def test_incompatible_store_refused(tmp_path):
     import zarr
 
     store = tmp_path / "s.zarr"
-    small = StudySpec(name="one", spans=(20.0,), n_frequencies=1, n_masses=1,
-                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=20,
-                      harmonics=50, resamples=50)
+    small = StudySpec(
+        name="one",
+        spans=(20.0,),
+        n_frequencies=1,
+        n_masses=1,
+        damping=("steel",),
+        qualities=(1.0,),
+        speeds=(60.0,),
+        profiles=20,
+        harmonics=50,
+        resamples=50,
+    )
     run_study(small, store, workers=1)
     zarr.open_group(str(store), mode="r+").attrs["store_format"] = 999
     with pytest.raises(ValueError, match="store format 999"):
         run_study(small, store, workers=1)
-    other = StudySpec(name="two", spans=(20.0,), n_frequencies=1, n_masses=1,
-                      damping=("steel",), qualities=(1.0,), speeds=(60.0,), profiles=20)
+    other = StudySpec(
+        name="two",
+        spans=(20.0,),
+        n_frequencies=1,
+        n_masses=1,
+        damping=("steel",),
+        qualities=(1.0,),
+        speeds=(60.0,),
+        profiles=20,
+    )
     zarr.open_group(str(store), mode="r+").attrs["store_format"] = STORE_FORMAT
     with pytest.raises(ValueError, match="different study"):
         run_study(other, store, workers=1)
@@ -150,8 +186,7 @@ def test_study_files_and_presets(tmp_path):
     conv = load_study("convergence")
     assert conv.n_systems == 243 and conv.n_analyses == 243 * 1000 * 81
     f = tmp_path / "s.toml"
-    f.write_text('preset = "paper"\n[grid]\nspans = {start = 10, stop = 20, step = 5}\n'
-                 'qualities = [1.0]\n')
+    f.write_text('preset = "paper"\n[grid]\nspans = {start = 10, stop = 20, step = 5}\nqualities = [1.0]\n')
     s = load_study(f)
     assert s.spans == (10.0, 15.0, 20.0) and s.qualities == (1.0,) and s.n_frequencies == 5
     f.write_text("[grid]\nspanz = [10]\n")
@@ -170,9 +205,14 @@ def test_quick_preset_end_to_end_cli(tmp_path):
     assert res.exit_code == 0 and "complete" in res.output and "12 done" in " ".join(res.output.split())
     res = runner.invoke(app, ["study", "figures", str(store), "-o", str(tmp_path / "fig")])
     assert res.exit_code == 0, res.output
-    for name in ("fig12_mean_amplification.png", "fig16_chi_sls_acceleration.png",
-                 "fig17_chi_sls_vs_chi_ec.png", "fig08_09_required_profiles.png",
-                 "fig15_chi_sls_acceleration_speed_limits.png", "fig10_confidence_bounds.png"):
+    for name in (
+        "fig12_mean_amplification.png",
+        "fig16_chi_sls_acceleration.png",
+        "fig17_chi_sls_vs_chi_ec.png",
+        "fig08_09_required_profiles.png",
+        "fig15_chi_sls_acceleration_speed_limits.png",
+        "fig10_confidence_bounds.png",
+    ):
         assert (tmp_path / "fig" / name).is_file(), name
 
 
@@ -203,9 +243,19 @@ def test_common_random_numbers_across_systems(monkeypatch):
 def test_complete_store_opens_without_a_warning(tmp_path):
     import warnings
 
-    spec = StudySpec(name="one", spans=(20.0,), n_frequencies=1, n_masses=1, damping=("steel",),
-                     qualities=(1.0,), speeds=(60.0,), profiles=20, harmonics=50, resamples=50,
-                     train="railjet")
+    spec = StudySpec(
+        name="one",
+        spans=(20.0,),
+        n_frequencies=1,
+        n_masses=1,
+        damping=("steel",),
+        qualities=(1.0,),
+        speeds=(60.0,),
+        profiles=20,
+        harmonics=50,
+        resamples=50,
+        train="railjet",
+    )
     run_study(spec, tmp_path / "s.zarr", workers=1)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

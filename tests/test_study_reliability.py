@@ -37,13 +37,22 @@ from railbridge.study import (
     verify_store,
 )
 
-SPEC = StudySpec(name="reliability", spans=(20.0,), n_frequencies=1, n_masses=1,
-                 damping=("steel",), qualities=(0.5, 1.0), speeds=(60.0,),
-                 profiles=MIN_PROFILES, harmonics=50, resamples=50, task_systems=2)
+SPEC = StudySpec(
+    name="reliability",
+    spans=(20.0,),
+    n_frequencies=1,
+    n_masses=1,
+    damping=("steel",),
+    qualities=(0.5, 1.0),
+    speeds=(60.0,),
+    profiles=MIN_PROFILES,
+    harmonics=50,
+    resamples=50,
+    task_systems=2,
+)
 #: The second system's chunk key of a per-system variable (grid dims only).
 SYS1 = "0.0.0.0.1"
-GRID_VARS = [*study._SPEED_VARS, *study._REQ_VARS, *study._PEAK_VARS, "warnings",
-             "task_seconds"]
+GRID_VARS = [*study._SPEED_VARS, *study._REQ_VARS, *study._PEAK_VARS, "warnings", "task_seconds"]
 
 
 @pytest.fixture(scope="module")
@@ -203,55 +212,91 @@ def _results_zarr(path: Path) -> None:
 
 
 TAMPER: dict[str, tuple[Callable[[Path], None], str]] = {
-    "attributes deleted": (lambda p: (p / ".zattrs").unlink(),
-                           "not a railbridge study store: it has no 'study'"),
-    "attributes garbage": (lambda p: (p / ".zattrs").write_text("garbage"),
-                           "cannot open it as Zarr"),
-    "study not JSON": (lambda p: _set_attrs(p, study="{not json"),
-                       "store attribute 'study' is not valid JSON"),
-    "study not a string": (lambda p: _set_attrs(p, study=3),
-                           "store attribute 'study' is not a string"),
-    "study not an object": (lambda p: _set_attrs(p, study="[1, 2]"),
-                            "store attribute 'study' is not a JSON object"),
-    "study wrong types": (lambda p: _set_attrs(p, study=_study_attr(p, spans=["a"])),
-                          "store attribute 'study' is not a valid study definition"),
-    "study key missing": (lambda p: _set_attrs(p, study=json.dumps({"name": "x"})),
-                          "store attribute 'study' is not a valid study definition"),
-    "study of another grid": (lambda p: _set_attrs(p, study=_study_attr(p, profiles=30)),
-                              "coordinate 'profile' does not match"),
+    "attributes deleted": (
+        lambda p: (p / ".zattrs").unlink(),
+        "not a railbridge study store: it has no 'study'",
+    ),
+    "attributes garbage": (lambda p: (p / ".zattrs").write_text("garbage"), "cannot open it as Zarr"),
+    "study not JSON": (
+        lambda p: _set_attrs(p, study="{not json"),
+        "store attribute 'study' is not valid JSON",
+    ),
+    "study not a string": (lambda p: _set_attrs(p, study=3), "store attribute 'study' is not a string"),
+    "study not an object": (
+        lambda p: _set_attrs(p, study="[1, 2]"),
+        "store attribute 'study' is not a JSON object",
+    ),
+    "study wrong types": (
+        lambda p: _set_attrs(p, study=_study_attr(p, spans=["a"])),
+        "store attribute 'study' is not a valid study definition",
+    ),
+    "study key missing": (
+        lambda p: _set_attrs(p, study=json.dumps({"name": "x"})),
+        "store attribute 'study' is not a valid study definition",
+    ),
+    "study of another grid": (
+        lambda p: _set_attrs(p, study=_study_attr(p, profiles=30)),
+        "coordinate 'profile' does not match",
+    ),
     "study deleted": (lambda p: _set_attrs(p, study=None), "store attribute 'study' is missing"),
-    "format not an integer": (lambda p: _set_attrs(p, store_format="three"),
-                              "store attribute 'store_format' is not an integer"),
-    "format deleted": (lambda p: _set_attrs(p, store_format=None),
-                       "store attribute 'store_format' is missing"),
-    "old format": (lambda p: _set_attrs(p, store_format=STORE_FORMAT - 1),
-                   f"store format {STORE_FORMAT - 1} .*re-run the study"),
-    "variable deleted": (lambda p: shutil.rmtree(p / "peak_deflection"),
-                         "variable 'peak_deflection' is missing"),
-    "array metadata deleted": (lambda p: (p / "mean_deflection" / ".zarray").unlink(),
-                               "variable 'mean_deflection' is missing"),
-    "array metadata garbage": (lambda p: (p / "mean_deflection" / ".zarray").write_text("{"),
-                               "cannot open it as Zarr"),
-    "array attributes deleted": (lambda p: (p / "mean_deflection" / ".zattrs").unlink(),
-                                 "cannot open it as Zarr"),
-    "coordinate deleted": (lambda p: shutil.rmtree(p / "speed"),
-                           "coordinate 'speed' is missing"),
-    "coordinate chunk random": (lambda p: (p / "span" / "0").write_bytes(b"\x07" * 40),
-                                "cannot open it as Zarr"),
-    "done chunk truncated": (lambda p: _truncate(p / "done" / SYS1),
-                             "variable 'done' cannot be read, a chunk is damaged"),
-    "failed chunk random": (lambda p: (p / "failed" / SYS1).write_bytes(
-        np.random.default_rng(3).bytes(64)), "variable 'failed' cannot be read"),
-    "done flag garbage": (lambda p: zarr.open_group(str(p), mode="r+")["done"].__setitem__(
-        (0, 0, 0, 0, 1), 7), "variable 'done' holds values other than 0 and 1"),
-    "group metadata deleted": (lambda p: (p / ".zgroup").unlink(),
-                               "not a railbridge study store: a folder without Zarr group"),
-    "empty folder": (lambda p: (shutil.rmtree(p), p.mkdir()),
-                     "not a railbridge study store: an empty folder"),
-    "plain file": (lambda p: (shutil.rmtree(p), p.write_text("hello")),
-                   "not a railbridge study store: a file"),
-    "results.zarr of a run": (_results_zarr,
-                              "not a railbridge study store: .*single `railbridge run`"),
+    "format not an integer": (
+        lambda p: _set_attrs(p, store_format="three"),
+        "store attribute 'store_format' is not an integer",
+    ),
+    "format deleted": (
+        lambda p: _set_attrs(p, store_format=None),
+        "store attribute 'store_format' is missing",
+    ),
+    "old format": (
+        lambda p: _set_attrs(p, store_format=STORE_FORMAT - 1),
+        f"store format {STORE_FORMAT - 1} .*re-run the study",
+    ),
+    "variable deleted": (
+        lambda p: shutil.rmtree(p / "peak_deflection"),
+        "variable 'peak_deflection' is missing",
+    ),
+    "array metadata deleted": (
+        lambda p: (p / "mean_deflection" / ".zarray").unlink(),
+        "variable 'mean_deflection' is missing",
+    ),
+    "array metadata garbage": (
+        lambda p: (p / "mean_deflection" / ".zarray").write_text("{"),
+        "cannot open it as Zarr",
+    ),
+    "array attributes deleted": (
+        lambda p: (p / "mean_deflection" / ".zattrs").unlink(),
+        "cannot open it as Zarr",
+    ),
+    "coordinate deleted": (lambda p: shutil.rmtree(p / "speed"), "coordinate 'speed' is missing"),
+    "coordinate chunk random": (
+        lambda p: (p / "span" / "0").write_bytes(b"\x07" * 40),
+        "cannot open it as Zarr",
+    ),
+    "done chunk truncated": (
+        lambda p: _truncate(p / "done" / SYS1),
+        "variable 'done' cannot be read, a chunk is damaged",
+    ),
+    "failed chunk random": (
+        lambda p: (p / "failed" / SYS1).write_bytes(np.random.default_rng(3).bytes(64)),
+        "variable 'failed' cannot be read",
+    ),
+    "done flag garbage": (
+        lambda p: zarr.open_group(str(p), mode="r+")["done"].__setitem__((0, 0, 0, 0, 1), 7),
+        "variable 'done' holds values other than 0 and 1",
+    ),
+    "group metadata deleted": (
+        lambda p: (p / ".zgroup").unlink(),
+        "not a railbridge study store: a folder without Zarr group",
+    ),
+    "empty folder": (
+        lambda p: (shutil.rmtree(p), p.mkdir()),
+        "not a railbridge study store: an empty folder",
+    ),
+    "plain file": (
+        lambda p: (shutil.rmtree(p), p.write_text("hello")),
+        "not a railbridge study store: a file",
+    ),
+    "results.zarr of a run": (_results_zarr, "not a railbridge study store: .*single `railbridge run`"),
 }
 
 
@@ -268,9 +313,14 @@ def _assert_one_line(exc: pytest.ExceptionInfo, path: Path, needle: str) -> None
 def test_tampered_store_is_a_one_line_value_error_everywhere(store, case):
     tamper, needle = TAMPER[case]
     tamper(store)
-    for fn in (study_status, verify_store, store_spec, check_store,
-               lambda p: check_store(p, load=True),
-               lambda p: run_study(SPEC, p, workers=1)):
+    for fn in (
+        study_status,
+        verify_store,
+        store_spec,
+        check_store,
+        lambda p: check_store(p, load=True),
+        lambda p: run_study(SPEC, p, workers=1),
+    ):
         with pytest.raises(ValueError) as exc:
             fn(store)
         _assert_one_line(exc, store, needle)
@@ -295,8 +345,9 @@ def test_cli_status_and_verify_of_a_tampered_store_exit_without_traceback(store)
 # 3. Resuming with another study definition
 
 
-@pytest.mark.parametrize("change", [{"seed": 1}, {"resamples": 60}, {"qualities": (0.5,)},
-                                    {"profiles": MIN_PROFILES + 2}])
+@pytest.mark.parametrize(
+    "change", [{"seed": 1}, {"resamples": 60}, {"qualities": (0.5,)}, {"profiles": MIN_PROFILES + 2}]
+)
 def test_resume_with_a_different_spec_is_refused(store, change):
     before = (store / ".zattrs").read_text()
     with pytest.raises(ValueError, match="the store holds a different study") as exc:
@@ -336,16 +387,20 @@ def test_too_few_profiles_refused_naming_the_minimum(tmp_path, value):
 
 
 def test_study_file_with_too_few_profiles_or_bad_task_systems(tmp_path):
-    base = ('name = "t"\n[grid]\nspans = [20.0]\nfrequencies = 1\nmasses = 1\n'
-            'damping = ["steel"]\nqualities = [1.0]\n')
+    base = (
+        'name = "t"\n[grid]\nspans = [20.0]\nfrequencies = 1\nmasses = 1\n'
+        'damping = ["steel"]\nqualities = [1.0]\n'
+    )
     few = tmp_path / "few.toml"
     few.write_text(base + "[analysis]\nprofiles = 6\n")
-    with pytest.raises(ValueError, match=rf"few.toml: profiles: must be an integer >= "
-                                         rf"{MIN_PROFILES}"):
+    with pytest.raises(
+        ValueError,
+        match=rf"few.toml: profiles: must be an integer >= "
+        rf"{MIN_PROFILES}",
+    ):
         load_study(few)
     zero = tmp_path / "zero.toml"
-    zero.write_text(base + f"[analysis]\nprofiles = {MIN_PROFILES}\n"
-                           "[execution]\ntask_systems = 0\n")
+    zero.write_text(base + f"[analysis]\nprofiles = {MIN_PROFILES}\n[execution]\ntask_systems = 0\n")
     with pytest.raises(ValueError, match=r"zero.toml: task_systems: must be an integer >= 1"):
         load_study(zero)
     res = CliRunner().invoke(app, ["study", "run", str(few), "--store", str(tmp_path / "x")])

@@ -42,8 +42,7 @@ def test_railjet_frequencies_printed_match_hand_eigenvalues():
 def test_static_loads_carry_the_vehicle_weight():
     t = get_train("railjet")
     assert t.axle_loads.sum() / GRAVITY == pytest.approx(86000 + 6 * 47000 + 50900, rel=2e-3)
-    np.testing.assert_allclose(t.axle_positions[:8], [3.19, 6.19, 13.09, 16.09, 21.78, 24.28,
-                                                      40.78, 43.28])
+    np.testing.assert_allclose(t.axle_positions[:8], [3.19, 6.19, 13.09, 16.09, 21.78, 24.28, 40.78, 43.28])
     assert t.axle_positions[-1] == pytest.approx(202.28)
     assert t.length == pytest.approx(205.13)
     f = dict((n, f) for n, f, _ in natural_frequencies(t.vehicles[1]))
@@ -64,7 +63,7 @@ def test_hslm_a1_geometry():
 
 
 def test_issue_train_file_parses(tmp_path):
-    text = textwrap.dedent('''
+    text = textwrap.dedent("""
         name = "my-train"
         [[vehicles]]
         kind = "moving-force"
@@ -94,7 +93,7 @@ def test_issue_train_file_parses(tmp_path):
         secondary_stiffness = 0.86e6
         secondary_damping = 40e3
         count = 6
-        ''')
+        """)
     p = tmp_path / "t.toml"
     p.write_text(text)
     t = load_train(p)
@@ -104,13 +103,18 @@ def test_issue_train_file_parses(tmp_path):
     assert t.axle_loads[2] == pytest.approx(5750.0 * GRAVITY)
 
 
-@pytest.mark.parametrize(("text", "needle"), [
-    ('name = "x"\n[[vehicles]]\nkind = "moving-force"\nlength = -1\naxles=[0]\nloads=[1]\n', "length"),
-    ('name = "x"\n[[vehicles]]\nkind = "rocket"\nlength = 1\n', "kind"),
-    ('name = "x"\n[[vehicles]]\nkind = "sprung-mass"\nlength = 5\naxles=[1]\nmass=1\nstifness=1\n',
-     "did you mean 'stiffness'"),
-    ('name = "x"\nvehicles = [', "malformed TOML"),
-])
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('name = "x"\n[[vehicles]]\nkind = "moving-force"\nlength = -1\naxles=[0]\nloads=[1]\n', "length"),
+        ('name = "x"\n[[vehicles]]\nkind = "rocket"\nlength = 1\n', "kind"),
+        (
+            'name = "x"\n[[vehicles]]\nkind = "sprung-mass"\nlength = 5\naxles=[1]\nmass=1\nstifness=1\n',
+            "did you mean 'stiffness'",
+        ),
+        ('name = "x"\nvehicles = [', "malformed TOML"),
+    ],
+)
 def test_bad_train_file_one_line_error(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
     p.write_text(text)
@@ -141,6 +145,7 @@ def test_moving_force_axles_sorted_with_loads(case_bridge):
 def test_modal_damping_ratios():
     # A single sprung mass: zeta = c / (2 sqrt(k m)) exactly.
     from railbridge.vehicles import SprungMass
-    (name, f, z), = natural_frequencies(SprungMass(5.0, 2.5, 1000.0, 4e5, 2000.0))
+
+    ((name, f, z),) = natural_frequencies(SprungMass(5.0, 2.5, 1000.0, 4e5, 2000.0))
     assert f == pytest.approx(np.sqrt(4e5 / 1000) / (2 * np.pi))
     assert z == pytest.approx(2000.0 / (2 * np.sqrt(4e5 * 1000)))

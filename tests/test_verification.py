@@ -18,8 +18,11 @@ def fryba_midspan(bridge: Bridge, force: float, speed: float, t: np.ndarray, mod
     w = np.zeros_like(t)
     for n in range(1, modes + 1):
         wn = n**2 * bridge.angular_frequencies[0]
-        w += ((np.sin(n * om * t) - alpha / n * np.sin(wn * t)) / (n**2 * (n**2 - alpha**2))
-              * np.sin(n * np.pi / 2))
+        w += (
+            (np.sin(n * om * t) - alpha / n * np.sin(wn * t))
+            / (n**2 * (n**2 - alpha**2))
+            * np.sin(n * np.pi / 2)
+        )
     return 2 * force * L**3 / (np.pi**4 * EI) * w
 
 
@@ -28,8 +31,9 @@ def test_moving_force_matches_fryba(cantero_bridge, speed):
     # Within 0.5 % of the peak (the issue's tolerance); Newmark with dt = 0.5 ms
     # gives about 0.05 % here.
     train = Train("P", (MovingForce(1.0, (0.0,), (100e3,)),))
-    th = time_history(cantero_bridge, train, speed, None, points=[12.5], time_step=5e-4,
-                      approach=0.0, free_vibration=0.0)
+    th = time_history(
+        cantero_bridge, train, speed, None, points=[12.5], time_step=5e-4, approach=0.0, free_vibration=0.0
+    )
     t = th.time.values
     w = th.deflection.values[:, 0, 0]
     exact = fryba_midspan(cantero_bridge, 100e3, speed, t)
@@ -44,18 +48,28 @@ def _sprung(damping=0.0):
 def _ramp():
     # Rail surface rising (upward = negative r) by 10 mm between L/3 and L/2.
     L = 25.0
-    return TabulatedProfile(np.array([-10.0, L / 3, L / 2, L + 30]),
-                            np.array([0.0, 0.0, -0.01, -0.01]), "linear")
+    return TabulatedProfile(
+        np.array([-10.0, L / 3, L / 2, L + 30]), np.array([0.0, 0.0, -0.01, -0.01]), "linear"
+    )
 
 
-@pytest.mark.parametrize(("damping", "ramp", "published_mm"),
-                         [(0.0, False, 0.4185), (0.0, True, 0.4672), (4e5, True, 0.4626)])
+@pytest.mark.parametrize(
+    ("damping", "ramp", "published_mm"), [(0.0, False, 0.4185), (0.0, True, 0.4672), (4e5, True, 0.4626)]
+)
 def test_sprung_mass_benchmark(cantero_bridge, damping, ramp, published_mm):
     # VBI-2D sprung-mass benchmark: dt = 1 ms, vehicle at the entry in static
     # equilibrium, run to t = L / v; tolerance 0.5 % as the issue asks.
-    th = time_history(cantero_bridge, _sprung(damping), 25.0, _ramp() if ramp else None,
-                      points=[12.5], time_step=1e-3, approach=0.0, free_vibration=0.0,
-                      integrator="newmark")  # the benchmark's own method
+    th = time_history(
+        cantero_bridge,
+        _sprung(damping),
+        25.0,
+        _ramp() if ramp else None,
+        points=[12.5],
+        time_step=1e-3,
+        approach=0.0,
+        free_vibration=0.0,
+        integrator="newmark",
+    )  # the benchmark's own method
     col = 1 if ramp else 0
     w = th.deflection.values[:, 0, col]
     assert w.max() * 1e3 == pytest.approx(published_mm, rel=5e-3)
@@ -94,10 +108,8 @@ def test_rigid_light_vehicle_tends_to_moving_force(case_bridge):
     train = Train("light", (veh,))
     ds_i = simulate(case_bridge, train, [30.0, 60.0], None, approach=0.0)
     ds_f = simulate(case_bridge, train, [30.0, 60.0], None, approach=0.0, model="moving-force")
-    np.testing.assert_allclose(ds_i.reference_peak_deflection, ds_f.reference_peak_deflection,
-                               rtol=1e-2)
-    np.testing.assert_allclose(ds_i.reference_peak_acceleration, ds_f.reference_peak_acceleration,
-                               rtol=3e-2)
+    np.testing.assert_allclose(ds_i.reference_peak_deflection, ds_f.reference_peak_deflection, rtol=1e-2)
+    np.testing.assert_allclose(ds_i.reference_peak_acceleration, ds_f.reference_peak_acceleration, rtol=3e-2)
     # ...and the difference shrinks as the vehicle mass goes to zero.
     light = Train("lighter", (SprungMass(1.0, 0.0, 500.0, 5e8, 0.0),))
     heavy = Train("heavier", (SprungMass(1.0, 0.0, 20000.0, 2e10, 0.0),))
@@ -116,16 +128,16 @@ def test_exact_modal_free_vibration_has_no_period_error():
     bridge = Bridge(20.0, 4e5, 5.0, 0.02, 2)
     far = Train("far", (MovingForce(1.0, (0.0,), (1.0,)),))  # never reaches the bridge
     T = 1 / 5.0
-    sys = build_system(bridge, far, 1.0, T / 4, approach=1000.0, free_vibration=0.0,
-                       integrator="exact-modal")
+    sys = build_system(bridge, far, 1.0, T / 4, approach=1000.0, free_vibration=0.0, integrator="exact-modal")
     object.__setattr__(sys, "n_steps", 40)
     ex = wheel_input(None, -2000.0, 100.0, 1.0)
     u0 = np.zeros((2, 1))
     u0[0] = 1e-3
     w1 = bridge.angular_frequencies[0]
     a0 = -(w1**2) * u0
-    out = integrate_numpy(sys, ex, (u0, np.zeros((2, 1)), a0, np.zeros(1, int)),
-                          np.linspace(0, 20, 3), record=True)
+    out = integrate_numpy(
+        sys, ex, (u0, np.zeros((2, 1)), a0, np.zeros(1, int)), np.linspace(0, 20, 3), record=True
+    )
     t = sys.times
     wd = w1 * np.sqrt(1 - 0.02**2)
     exact = 1e-3 * np.exp(-0.02 * w1 * t) * (np.cos(wd * t) + 0.02 * w1 / wd * np.sin(wd * t))
@@ -137,8 +149,17 @@ def test_exact_modal_moving_force_matches_fryba_with_coarse_steps(cantero_bridge
     # Exact for the uncoupled modes: a 2 ms step (Newmark would need far less) stays
     # within 0.5 % of Frýba's closed form over the whole history.
     train = Train("P", (MovingForce(1.0, (0.0,), (100e3,)),))
-    th = time_history(cantero_bridge, train, speed, None, points=[12.5], time_step=2e-3,
-                      approach=0.0, free_vibration=0.0, integrator="exact-modal")
+    th = time_history(
+        cantero_bridge,
+        train,
+        speed,
+        None,
+        points=[12.5],
+        time_step=2e-3,
+        approach=0.0,
+        free_vibration=0.0,
+        integrator="exact-modal",
+    )
     w = th.deflection.values[:, 0, 0]
     exact = fryba_midspan(cantero_bridge, 100e3, speed, th.time.values)
     assert np.abs(w - exact).max() < 5e-3 * np.abs(exact).max()
@@ -148,14 +169,21 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
     from railbridge.irregularity import german_spectrum, harmonic_profiles
 
     prof = harmonic_profiles(german_spectrum(1.0), 6, seed=3)
-    fine = simulate(case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75),
-                    integrator="newmark")
+    fine = simulate(
+        case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75), integrator="newmark"
+    )
     em = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal")
     assert float(em.time_step[0]) == pytest.approx(1 / (16 * 78.75))
     for k in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(em[k].values, fine[k].values, rtol=5e-3)
-    half = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal",
-                    time_step=float(em.time_step[0]) / 2)
+    half = simulate(
+        case_bridge,
+        railjet,
+        [50.0, 80.0],
+        prof,
+        integrator="exact-modal",
+        time_step=float(em.time_step[0]) / 2,
+    )
     np.testing.assert_allclose(em.peak_acceleration.values, half.peak_acceleration.values, rtol=5e-3)
 
 
@@ -194,12 +222,15 @@ def test_sub_steps_at_support_crossings_follow_the_force_kink():
     dt = 0.5 / k * (1 + 0.37 / k)
     sys = build_system(bridge, train, 60.0, dt, 0.0, 0.5, "exact-modal")
     np.testing.assert_allclose(support_crossings(sys), [0.5], rtol=1e-12)  # the exit only
-    coarse = simulate(bridge, train, [60.0], None, time_step=dt, approach=0.0,
-                      free_vibration=0.5, integrator="exact-modal")
-    fine = simulate(bridge, train, [60.0], None, time_step=dt / 16, approach=0.0,
-                    free_vibration=0.5, integrator="newmark")
-    np.testing.assert_allclose(coarse.reference_peak_acceleration, fine.reference_peak_acceleration,
-                               rtol=2e-3)
+    coarse = simulate(
+        bridge, train, [60.0], None, time_step=dt, approach=0.0, free_vibration=0.5, integrator="exact-modal"
+    )
+    fine = simulate(
+        bridge, train, [60.0], None, time_step=dt / 16, approach=0.0, free_vibration=0.5, integrator="newmark"
+    )
+    np.testing.assert_allclose(
+        coarse.reference_peak_acceleration, fine.reference_peak_acceleration, rtol=2e-3
+    )
 
 
 def test_parabola_refinement_of_a_sampled_sine():
@@ -209,7 +240,8 @@ def test_parabola_refinement_of_a_sampled_sine():
     from railbridge.kernel import parabola_peak
 
     assert parabola_peak(0.0, 3.0, 1.0, 4.0, 3.0, 0.0) == pytest.approx(
-        max(-(t**2) + 2 * t + 3 for t in np.linspace(0, 3, 30001)), rel=1e-6)
+        max(-(t**2) + 2 * t + 3 for t in np.linspace(0, 3, 30001)), rel=1e-6
+    )
     worst = 0.0
     for shift in np.linspace(0.0, 1.0, 11):
         t = (np.arange(30) + shift) * 0.1
@@ -238,8 +270,11 @@ def test_whole_accuracy_grid(railjet, span):
         auto = simulate(bridge, railjet, speeds, prof)
         for k, v in enumerate(speeds):
             f_max = resolved_frequency(bridge, railjet, v, 2.0, "newmark")
-            ref = simulate(bridge, railjet, [v], prof, integrator="newmark",
-                           time_step=1 / (200 * f_max))
+            ref = simulate(bridge, railjet, [v], prof, integrator="newmark", time_step=1 / (200 * f_max))
             for name in ("peak_deflection", "peak_acceleration"):
-                np.testing.assert_allclose(auto[name].values[k], ref[name].values[0], rtol=5e-3,
-                                           err_msg=f"{name}, f1 = {frequency:g} Hz, v = {v:g}")
+                np.testing.assert_allclose(
+                    auto[name].values[k],
+                    ref[name].values[0],
+                    rtol=5e-3,
+                    err_msg=f"{name}, f1 = {frequency:g} Hz, v = {v:g}",
+                )

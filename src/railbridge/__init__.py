@@ -18,5 +18,15 @@ from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles  # no
 from .simulate import simulate, time_history  # noqa: E402
 from .trains import Train, get_train, load_train  # noqa: E402
 
-__all__ = ["Bridge", "Train", "get_train", "load_train", "german_spectrum", "fra_spectrum",
-           "harmonic_profiles", "simulate", "time_history", "__version__"]
+__all__ = [
+    "Bridge",
+    "Train",
+    "get_train",
+    "load_train",
+    "german_spectrum",
+    "fra_spectrum",
+    "harmonic_profiles",
+    "simulate",
+    "time_history",
+    "__version__",
+]

@@ -42,11 +42,21 @@ def required_now(ds: xr.Dataset, s_limit: float, resamples: int = 2000, seed: in
     return worst
 
 
-def simulate_adaptive(bridge: Bridge, train: Train, speeds, spectrum: Spectrum, *,
-                      harmonics: int = DEFAULTS.harmonics, seed: int = 0, s_limit: float = 0.01,
-                      batch: int = 50, max_profiles: int = 1000, resamples: int = 2000,
-                      progress: Callable[[float], None] | None = None,
-                      **kwargs) -> xr.Dataset:
+def simulate_adaptive(
+    bridge: Bridge,
+    train: Train,
+    speeds,
+    spectrum: Spectrum,
+    *,
+    harmonics: int = DEFAULTS.harmonics,
+    seed: int = 0,
+    s_limit: float = 0.01,
+    batch: int = 50,
+    max_profiles: int = 1000,
+    resamples: int = 2000,
+    progress: Callable[[float], None] | None = None,
+    **kwargs,
+) -> xr.Dataset:
     """Simulate in batches of profiles until ``s_r < s_limit`` holds everywhere.
 
     The criterion (default 1 %) must hold for the mean and the std of both peak
@@ -67,8 +77,11 @@ def simulate_adaptive(bridge: Bridge, train: Train, speeds, spectrum: Spectrum, 
         part = part.assign_coords(profile=np.arange(n, n + count))
         parts.append(part)
         n += count
-        ds = xr.concat(parts, dim="profile", data_vars="minimal", coords="minimal",
-                       compat="override") if len(parts) > 1 else parts[0]
+        ds = (
+            xr.concat(parts, dim="profile", data_vars="minimal", coords="minimal", compat="override")
+            if len(parts) > 1
+            else parts[0]
+        )
         estimate = required_now(ds, s_limit, resamples, seed)
         no_spread = any(not_estimable_reason(ds[f"peak_{q}"]) is not None for q, _ in QUANTITIES)
         if no_spread:  # more profiles cannot help: every profile gives the same peaks

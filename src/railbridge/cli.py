@@ -24,13 +24,21 @@ from .options import DEFAULTS
 # The command line only writes figure files: no GUI backend, whatever the environment.
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                  help="Train–bridge interaction with random rail irregularities.")
-trains_app = typer.Typer(help="List the built-in trains, or show one.", invoke_without_command=True,
-                         rich_markup_mode=None)
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    help="Train–bridge interaction with random rail irregularities.",
+)
+trains_app = typer.Typer(
+    help="List the built-in trains, or show one.", invoke_without_command=True, rich_markup_mode=None
+)
 app.add_typer(trains_app, name="trains")
-study_app = typer.Typer(help="Parametric studies: plan, run (Dask), status, verify, figures.",
-                        no_args_is_help=True, rich_markup_mode=None)
+study_app = typer.Typer(
+    help="Parametric studies: plan, run (Dask), status, verify, figures.",
+    no_args_is_help=True,
+    rich_markup_mode=None,
+)
 app.add_typer(study_app, name="study")
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
@@ -49,19 +57,27 @@ def _warn_lines(caught) -> list[str]:
 
 @app.command()
 def run(
-    config: Annotated[Path | None, typer.Argument(help="Run configuration TOML (default: the "
-                                                  "paper's case study).")] = None,
-    outdir: Annotated[Path, typer.Option("-o", "--outdir", help="Output folder (written as a "
-                                         "whole).")] = Path("out"),
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace OUTDIR, as a whole, "
-                                            "if it holds an earlier run.")] = False,
-    workers: Annotated[int | None, typer.Option(min=1, help="Threads (default: all cores).")
-                       ] = None,
-    history: Annotated[list[float] | None, typer.Option(
-        "--history", help="Also write time histories at this speed [m/s] (repeatable) to "
-        "OUTDIR/histories.zarr (group v<speed>).")] = None,
-    history_profiles: Annotated[int, typer.Option(min=0, help="Profiles in the histories "
-                                                  "(besides the reference).")] = 5,
+    config: Annotated[
+        Path | None, typer.Argument(help="Run configuration TOML (default: the paper's case study).")
+    ] = None,
+    outdir: Annotated[
+        Path, typer.Option("-o", "--outdir", help="Output folder (written as a whole).")
+    ] = Path("out"),
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace OUTDIR, as a whole, if it holds an earlier run.")
+    ] = False,
+    workers: Annotated[int | None, typer.Option(min=1, help="Threads (default: all cores).")] = None,
+    history: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--history",
+            help="Also write time histories at this speed [m/s] (repeatable) to "
+            "OUTDIR/histories.zarr (group v<speed>).",
+        ),
+    ] = None,
+    history_profiles: Annotated[
+        int, typer.Option(min=0, help="Profiles in the histories (besides the reference).")
+    ] = 5,
 ) -> None:
     """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
     statistics.csv, config.toml and figures in OUTDIR."""
@@ -93,26 +109,48 @@ def run(
     resolved = cfg.resolved()
     an, st = cfg.analysis, cfg.statistics
     auto = isinstance(profiles, Spectrum)
-    n_prof = ("auto" if auto else profiles.n_profiles if profiles is not None else 0)
-    console.print(f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
-                  f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
-                  f"{len(speeds)} speeds x {n_prof} profiles + reference "
-                  f"(estimated {_estimate_text(cost)})")
+    n_prof = "auto" if auto else profiles.n_profiles if profiles is not None else 0
+    console.print(
+        f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
+        f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
+        f"{len(speeds)} speeds x {n_prof} profiles + reference "
+        f"(estimated {_estimate_text(cost)})"
+    )
     try:
         check_outdir(outdir, overwrite)  # again: another run may have finished meanwhile
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RailbridgeWarning)
             ds = _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers)
-            histories = (_histories(bridge, train, profiles, history, history_profiles, kwargs,
-                                    an.seed, cfg.irregularity.harmonics) if history else None)
+            histories = (
+                _histories(
+                    bridge,
+                    train,
+                    profiles,
+                    history,
+                    history_profiles,
+                    kwargs,
+                    an.seed,
+                    cfg.irregularity.harmonics,
+                )
+                if history
+                else None
+            )
         for note in _warn_lines(caught):
             if note not in notes:
                 err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
                 notes.append(note)
-        ds, info = write_run(ds, resolved, outdir, pf=st.pf, resamples=st.resamples,
-                             acceleration_limit=st.acceleration_limit,
-                             significance=st.significance, seed=an.seed, histories=histories,
-                             notes=notes)
+        ds, info = write_run(
+            ds,
+            resolved,
+            outdir,
+            pf=st.pf,
+            resamples=st.resamples,
+            acceleration_limit=st.acceleration_limit,
+            significance=st.significance,
+            seed=an.seed,
+            histories=histories,
+            notes=notes,
+        )
     except NumericalError as exc:
         hints = plausibility(bridge, train, speeds) + [n for n in notes if "amplitude" in n]
         _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
@@ -127,15 +165,19 @@ def run(
             err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
     _print_summary(ds, info)
     extra = ", histories.zarr" if history else ""
-    console.print(f"wrote {outdir}/: results.zarr, summary.json, statistics.csv, config.toml, "
-                  f"spectra.png, amplification.png, profiles.png (and .pdf){extra}")
+    console.print(
+        f"wrote {outdir}/: results.zarr, summary.json, statistics.csv, config.toml, "
+        f"spectra.png, amplification.png, profiles.png (and .pdf){extra}"
+    )
 
 
 def _estimate_text(cost: dict) -> str:
     from .study import format_seconds
 
-    return (f"{cost['time_steps']:.3g} time steps, up to {format_seconds(cost['seconds'])}, "
-            f"{cost['memory_bytes'] / 2**20:.3g} MiB")
+    return (
+        f"{cost['time_steps']:.3g} time steps, up to {format_seconds(cost['seconds'])}, "
+        f"{cost['memory_bytes'] / 2**20:.3g} MiB"
+    )
 
 
 def _check_history(history: list[float] | None, n_prof: int, cfg) -> None:
@@ -146,32 +188,54 @@ def _check_history(history: list[float] | None, n_prof: int, cfg) -> None:
     an, irr = cfg.analysis, cfg.irregularity
     random = irr.psd != "none" and an.profiles != 0 and irr.profile_file is None
     if history and random and an.profiles != "auto" and n_prof > int(an.profiles):
-        raise InputError(f"{n_prof} but the run has only {an.profiles} profiles",
-                         "--history-profiles")
+        raise InputError(f"{n_prof} but the run has only {an.profiles} profiles", "--history-profiles")
 
 
 def _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers):
     from .irregularity import Spectrum
 
     an = cfg.analysis
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
-                  TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  TimeRemainingColumn(), console=console, transient=False) as bar:
+    with Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
         task = bar.add_task("simulating", total=1.0)
         if isinstance(profiles, Spectrum):
             from .adaptive import simulate_adaptive
-            return simulate_adaptive(bridge, train, speeds, profiles,
-                                     harmonics=cfg.irregularity.harmonics, seed=an.seed,
-                                     s_limit=an.criterion, batch=an.batch_profiles,
-                                     max_profiles=an.max_profiles, workers=workers,
-                                     progress=lambda f: bar.update(task, completed=f), **kwargs)
+
+            return simulate_adaptive(
+                bridge,
+                train,
+                speeds,
+                profiles,
+                harmonics=cfg.irregularity.harmonics,
+                seed=an.seed,
+                s_limit=an.criterion,
+                batch=an.batch_profiles,
+                max_profiles=an.max_profiles,
+                workers=workers,
+                progress=lambda f: bar.update(task, completed=f),
+                **kwargs,
+            )
         from .simulate import simulate
-        return simulate(bridge, train, speeds, profiles, workers=workers,
-                        progress=lambda f: bar.update(task, completed=f), **kwargs)
+
+        return simulate(
+            bridge,
+            train,
+            speeds,
+            profiles,
+            workers=workers,
+            progress=lambda f: bar.update(task, completed=f),
+            **kwargs,
+        )
 
 
-def _histories(bridge, train, profiles, speeds, n_prof, kwargs, seed: int,
-               harmonics: int) -> dict:
+def _histories(bridge, train, profiles, speeds, n_prof, kwargs, seed: int, harmonics: int) -> dict:
     """Deflection and acceleration histories at L/4, L/2, 3L/4 for a few profiles."""
     from .irregularity import HarmonicProfiles, Spectrum, harmonic_profiles
     from .simulate import time_history
@@ -181,10 +245,17 @@ def _histories(bridge, train, profiles, speeds, n_prof, kwargs, seed: int,
     elif isinstance(profiles, HarmonicProfiles):
         profiles = HarmonicProfiles(profiles.omega, profiles.amplitude, profiles.phase[:n_prof])
     kw = {k: v for k, v in kwargs.items() if k != "points"}
-    return {float(v): time_history(bridge, train, float(v), profiles,
-                                   points=[bridge.span / 4, bridge.span / 2, 3 * bridge.span / 4],
-                                   **kw)
-            for v in dict.fromkeys(speeds)}
+    return {
+        float(v): time_history(
+            bridge,
+            train,
+            float(v),
+            profiles,
+            points=[bridge.span / 4, bridge.span / 2, 3 * bridge.span / 4],
+            **kw,
+        )
+        for v in dict.fromkeys(speeds)
+    }
 
 
 def _fmt(value, spec: str = ".3f", suffix: str = "") -> str:
@@ -201,8 +272,13 @@ def _print_summary(ds, info: dict | None = None) -> None:
         mean = ds[f"mean_{q}"] if has else ref
         k = int(np.argmax(mean.values))
         q95 = ds[f"q95_{q}"].values[k] * scale if has else None
-        table.add_row(f"{q} [{unit}]", f"{float(ref.max()) * scale:.4g}",
-                      f"{float(mean[k]) * scale:.4g}", _fmt(q95, ".4g"), f"{float(ds.speed[k]):g}")
+        table.add_row(
+            f"{q} [{unit}]",
+            f"{float(ref.max()) * scale:.4g}",
+            f"{float(mean[k]) * scale:.4g}",
+            _fmt(q95, ".4g"),
+            f"{float(ds.speed[k]):g}",
+        )
     console.print(table)
     if not info or not has:
         return
@@ -213,11 +289,15 @@ def _print_summary(ds, info: dict | None = None) -> None:
         t2.add_column(col)
     for q in ("deflection", "acceleration"):
         at = info.get(f"chi_sls_{q}_speed")
-        t2.add_row(q, f"{_fmt(info[f'max_mean_amplification_{q}'])} "
-                      f"@ {info[f'max_mean_amplification_{q}_speed']:g} m/s",
-                   _fmt(info[f"max_std_amplification_{q}"]),
-                   _fmt(info[f"chi_sls_{q}"]) + (f" @ {at:g} m/s" if at is not None else ""),
-                   f"{info['chi_ec']:.3f}", f"{info['chi_ec_careful_maintenance']:.3f}")
+        t2.add_row(
+            q,
+            f"{_fmt(info[f'max_mean_amplification_{q}'])} "
+            f"@ {info[f'max_mean_amplification_{q}_speed']:g} m/s",
+            _fmt(info[f"max_std_amplification_{q}"]),
+            _fmt(info[f"chi_sls_{q}"]) + (f" @ {at:g} m/s" if at is not None else ""),
+            f"{info['chi_ec']:.3f}",
+            f"{info['chi_ec_careful_maintenance']:.3f}",
+        )
     console.print(t2)
     for key in ("chi_sls_deflection", "chi_sls_acceleration"):
         if key in why:
@@ -232,12 +312,16 @@ def _print_summary(ds, info: dict | None = None) -> None:
     if "peak_acceleration_limit_exceeded" in info:
         exceeded = info["peak_acceleration_limit_exceeded"]
         if exceeded is None:
-            console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: not "
-                          f"assessed ({why.get('peak_acceleration_limit_exceeded', 'not estimable')})")
+            console.print(
+                f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: not "
+                f"assessed ({why.get('peak_acceleration_limit_exceeded', 'not estimable')})"
+            )
         else:
             flag = "EXCEEDED" if exceeded else "met"
-            console.print(f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: "
-                          f"{flag} (design value max {info['design_acceleration_max']:.3g} m/s²)")
+            console.print(
+                f"deck acceleration limit {info['peak_acceleration_limit']:g} m/s²: "
+                f"{flag} (design value max {info['design_acceleration_max']:.3g} m/s²)"
+            )
 
 
 def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str):
@@ -248,8 +332,7 @@ def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str
     """
     ds = _read_results(path)
     if ds.sizes["profile"] < min_profiles:
-        _fail(f"{path}: {study} needs at least {min_profiles} profiles, found "
-              f"{ds.sizes['profile']}")
+        _fail(f"{path}: {study} needs at least {min_profiles} profiles, found {ds.sizes['profile']}")
     out = outdir or (path if path.suffix != ".zarr" else path.parent)
     out.mkdir(parents=True, exist_ok=True)
     return ds, out
@@ -274,17 +357,18 @@ def _read_results(path: Path):
 @app.command()
 def bootstrap(
     results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
-    speed: Annotated[float | None, typer.Option(help="Speed [m/s] for the figures "
-                                                "(default: where the mean peak is largest).")
-                     ] = None,
+    speed: Annotated[
+        float | None,
+        typer.Option(help="Speed [m/s] for the figures (default: where the mean peak is largest)."),
+    ] = None,
     quantity: Annotated[str, typer.Option(help="deflection or acceleration.")] = "acceleration",
-    resamples: Annotated[int | None, typer.Option(min=10, max=100_000, help="K resamples per "
-                                                  "size (default: the run's).")] = None,
-    seed: Annotated[int | None, typer.Option(min=0, help="Root seed (default: the run's).")
-                    ] = None,
-    outdir: Annotated[Path | None, typer.Option("-o", "--outdir",
-                                                help="Folder for figures and CSV "
-                                                "(default: RESULTS).")] = None,
+    resamples: Annotated[
+        int | None, typer.Option(min=10, max=100_000, help="K resamples per size (default: the run's).")
+    ] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="Root seed (default: the run's).")] = None,
+    outdir: Annotated[
+        Path | None, typer.Option("-o", "--outdir", help="Folder for figures and CSV (default: RESULTS).")
+    ] = None,
 ) -> None:
     """The modified bootstrap study (paper §3.2) on stored results: required profiles per speed.
 
@@ -298,29 +382,38 @@ def bootstrap(
         _fail(f"--quantity: must be 'deflection' or 'acceleration', got {quantity!r}")
     ds, out = _open_results(results, outdir, MIN_BOOTSTRAP_PROFILES, "the bootstrap")
     if speed is not None and not (float(ds.speed.min()) - 1e-9 <= speed <= float(ds.speed.max()) + 1e-9):
-        _fail(f"--speed: {speed:g} m/s is outside the results' speeds "
-              f"{float(ds.speed.min()):g}-{float(ds.speed.max()):g} m/s")
+        _fail(
+            f"--speed: {speed:g} m/s is outside the results' speeds "
+            f"{float(ds.speed.min()):g}-{float(ds.speed.max()):g} m/s"
+        )
     rep = bootstrap_report(ds, out, quantity, resamples, seed, speed)
     if rep["required_profiles"] is None:
         console.print(f"required profiles for peak {quantity}: not estimable ({rep['not_estimable']})")
         console.print(f"wrote {out}/bootstrap_{quantity}.json")
         return
-    table = Table(title=f"required profiles for peak {quantity} (max over speeds; K = "
-                        f"{rep['resamples']}, seed {rep['seed']})")
+    table = Table(
+        title=f"required profiles for peak {quantity} (max over speeds; K = "
+        f"{rep['resamples']}, seed {rep['seed']})"
+    )
     for col in ("s_r below", "mean", "std", "required (larger)"):
         table.add_column(col)
     for label, (m, sd) in rep["by_limit"].items():
-        table.add_row(label.replace("%", " %"), _fmt(m, "g"), _fmt(sd, "g"),
-                      _fmt(rep["required_profiles"][label], "g"))
+        table.add_row(
+            label.replace("%", " %"), _fmt(m, "g"), _fmt(sd, "g"), _fmt(rep["required_profiles"][label], "g")
+        )
     console.print(table)
     vv, (a, b, c) = rep["speed"], rep["fit"]
     if rep["required_1pct"] is not None:
-        console.print(f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %, "
-                      f"mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
-                      f"of the mean")
+        console.print(
+            f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %, "
+            f"mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
+            f"of the mean"
+        )
     else:
-        console.print(f"v = {vv:g} m/s: required (1 %, mean) not estimable (no spread at this "
-                      f"speed or the fit is not determined)")
+        console.print(
+            f"v = {vv:g} m/s: required (1 %, mean) not estimable (no spread at this "
+            f"speed or the fit is not determined)"
+        )
     console.print(f"wrote {out}/bootstrap_{quantity}.csv, bootstrap_{quantity}.json and figures")
 
 
@@ -328,8 +421,9 @@ def bootstrap(
 def fit(
     results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
     significance: Annotated[float, typer.Option(min=1e-6, max=0.5)] = 0.05,
-    speeds: Annotated[list[float] | None, typer.Option("--speed", help="Speeds [m/s] for the "
-                                                       "histograms (repeatable).")] = None,
+    speeds: Annotated[
+        list[float] | None, typer.Option("--speed", help="Speeds [m/s] for the histograms (repeatable).")
+    ] = None,
     outdir: Annotated[Path | None, typer.Option("-o", "--outdir")] = None,
 ) -> None:
     """Normal, log-normal and GEV fits of the peaks per speed, chi-square test (paper §3.4)."""
@@ -346,8 +440,12 @@ def fit(
         table.add_column(col)
     for row in rep["fits"]:
         acc, pm = row["acceptance_rate"], row["mean_p_value"]
-        table.add_row(row["peak"], row["distribution"], _fmt(None if acc is None else 100 * acc, ".1f"),
-                      _fmt(None if pm is None else 100 * pm, ".1f"))
+        table.add_row(
+            row["peak"],
+            row["distribution"],
+            _fmt(None if acc is None else 100 * acc, ".1f"),
+            _fmt(None if pm is None else 100 * pm, ".1f"),
+        )
     console.print(table)
     console.print(f"wrote {out}/fits.json and fit_histograms_*.png")
 
@@ -356,8 +454,7 @@ def fit(
 def eurocode(
     span: Annotated[float, typer.Option(help="Span L [m].", min=1e-9)],
     frequency: Annotated[float, typer.Option(help="First bending frequency n0 [Hz].", min=1e-9)],
-    speed: Annotated[float, typer.Option(help="Train speed [m/s] (alpha = min(v/22, 1)).",
-                                         min=0.0)] = 22.0,
+    speed: Annotated[float, typer.Option(help="Train speed [m/s] (alpha = min(v/22, 1)).", min=0.0)] = 22.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """EN 1991-2 quantities: frequency band, Table 6.6 damping, phi and chi_EC."""
@@ -371,8 +468,7 @@ def eurocode(
     table.add_column("quantity")
     table.add_column("value")
     band = "inside" if ec.frequency_in_band else "OUTSIDE"
-    table.add_row("frequency band [Hz]", f"{ec.frequency_lower:.3f} .. {ec.frequency_upper:.3f} "
-                  f"({band})")
+    table.add_row("frequency band [Hz]", f"{ec.frequency_lower:.3f} .. {ec.frequency_upper:.3f} ({band})")
     table.add_row("damping, steel / composite [%]", f"{100 * ec.damping_steel:.3f}")
     table.add_row("damping, prestressed concrete [%]", f"{100 * ec.damping_prestressed:.3f}")
     table.add_row("damping, reinforced concrete [%]", f"{100 * ec.damping_reinforced:.3f}")
@@ -386,16 +482,17 @@ def eurocode(
 
 @app.command()
 def profiles(
-    quality: Annotated[float, typer.Option(help="Rail quality a: 0 good ... 1 poor "
-                                           "(German PSD); FRA class 1-6 with --psd fra.")] = 1.0,
+    quality: Annotated[
+        float,
+        typer.Option(help="Rail quality a: 0 good ... 1 poor (German PSD); FRA class 1-6 with --psd fra."),
+    ] = 1.0,
     count: Annotated[int, typer.Option(min=1, max=1_000_000, help="Number of profiles.")] = 3,
     length: Annotated[float, typer.Option(min=0.0, max=1e6, help="Track length [m].")] = 100.0,
     seed: Annotated[int, typer.Option(min=0, help="Root seed.")] = DEFAULTS.seed,
     step: Annotated[float, typer.Option(min=1e-4, help="Sampling step [m].")] = 0.05,
     psd: Annotated[str, typer.Option(help="german or fra.")] = "german",
     harmonics: Annotated[int, typer.Option(min=1, max=100000)] = DEFAULTS.harmonics,
-    output: Annotated[Path, typer.Option("-o", "--output", help="CSV file to write.")] = Path(
-        "profiles.csv"),
+    output: Annotated[Path, typer.Option("-o", "--output", help="CSV file to write.")] = Path("profiles.csv"),
 ) -> None:
     """Write sample irregularity profiles to CSV: column x [m], then one column per profile [m]."""
     from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles
@@ -416,20 +513,23 @@ def profiles(
         n_x = length / step + 1
         need = 8.0 * count * (2 * harmonics + 3 * n_x)  # phases; samples, CSV text
         if not need <= 0.8 * available_memory():
-            raise InputError(f"{count} profiles x {n_x:.3g} samples x {harmonics} harmonics need "
-                             f"about {need / 2**30:.3g} GiB, more than this machine has "
-                             f"available", "--count")
+            raise InputError(
+                f"{count} profiles x {n_x:.3g} samples x {harmonics} harmonics need "
+                f"about {need / 2**30:.3g} GiB, more than this machine has "
+                f"available",
+                "--count",
+            )
     except InputError as exc:
         _fail(str(exc))
     prof = harmonic_profiles(spec, count, harmonics, seed)
     x = np.arange(0.0, length + step / 2, step)
     r = prof.evaluate(x)
     header = "x," + ",".join(f"r{k}" for k in range(count))
-    np.savetxt(output, np.column_stack([x, r]), delimiter=",", header=header, comments="",
-               fmt="%.9g")
+    np.savetxt(output, np.column_stack([x, r]), delimiter=",", header=header, comments="", fmt="%.9g")
     std = r.std(axis=0) * 1e3
-    console.print(f"wrote {count} profiles over {length:g} m to {output} "
-                  f"(std {std.mean():.3f} mm on average)")
+    console.print(
+        f"wrote {count} profiles over {length:g} m to {output} (std {std.mean():.3f} mm on average)"
+    )
 
 
 @trains_app.callback()
@@ -444,14 +544,19 @@ def trains(ctx: typer.Context) -> None:
         table.add_column(col)
     for name, desc in builtin_trains().items():
         t = get_train(name)
-        table.add_row(name, str(len(t.vehicles)), str(t.axle_positions.size), f"{t.length:.2f}",
-                      f"{t.axle_loads.sum() / 9.81 / 1e3:.1f}", desc)
+        table.add_row(
+            name,
+            str(len(t.vehicles)),
+            str(t.axle_positions.size),
+            f"{t.length:.2f}",
+            f"{t.axle_loads.sum() / 9.81 / 1e3:.1f}",
+            desc,
+        )
     console.print(table)
 
 
 @trains_app.command("show")
-def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or a TOML file.")]
-                ) -> None:
+def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or a TOML file.")]) -> None:
     """Show one train: vehicles, axles, loads and the vehicles' natural frequencies."""
     from .trains import get_train, load_train
     from .vehicles import natural_frequencies
@@ -461,11 +566,12 @@ def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or
     except InputError as exc:
         _fail(str(exc))
     console.print(f"[bold]{train.name}[/]: {train.description}")
-    console.print(f"length {train.length:.2f} m, {train.axle_positions.size} axles, "
-                  f"total static load {train.axle_loads.sum() / 1e3:.1f} kN")
+    console.print(
+        f"length {train.length:.2f} m, {train.axle_positions.size} axles, "
+        f"total static load {train.axle_loads.sum() / 1e3:.1f} kN"
+    )
     table = Table(title="vehicles, front first")
-    for col in ("#", "vehicle", "kind", "front [m]", "axles from train front [m]",
-                "axle loads [kN]"):
+    for col in ("#", "vehicle", "kind", "front [m]", "axles from train front [m]", "axle loads [kN]"):
         table.add_column(col)
     fronts = train.vehicle_fronts
     seen: dict[int, str] = {}
@@ -518,12 +624,14 @@ def study_plan(
     for span, sec in p["seconds_by_span"].items():
         table.add_row(span, format_seconds(sec))
     console.print(table)
-    console.print(f"{p['systems']} systems x {p['profiles']} profiles x {p['speeds']} speeds = "
-                  f"{p['analyses']:.4g} analyses, {p['time_steps']:.4g} time steps; measured "
-                  f"{min(p['steps_per_second_by_span'].values()):.4g}-"
-                  f"{max(p['steps_per_second_by_span'].values()):.4g} steps/s per core (all profiles of a "
-                  f"system, "
-                  f"all {p['workers']} cores busy; calibrated on {' and '.join(p['calibration'])})")
+    console.print(
+        f"{p['systems']} systems x {p['profiles']} profiles x {p['speeds']} speeds = "
+        f"{p['analyses']:.4g} analyses, {p['time_steps']:.4g} time steps; measured "
+        f"{min(p['steps_per_second_by_span'].values()):.4g}-"
+        f"{max(p['steps_per_second_by_span'].values()):.4g} steps/s per core (all profiles of a "
+        f"system, "
+        f"all {p['workers']} cores busy; calibrated on {' and '.join(p['calibration'])})"
+    )
     console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
 
 
@@ -531,37 +639,54 @@ def study_plan(
 def study_run(
     study: Annotated[str, typer.Argument(help="Preset (paper, convergence, quick) or TOML file.")],
     store: Annotated[Path, typer.Option("--store", help="Zarr store to create or resume.")],
-    workers: Annotated[int | None, typer.Option(min=1, help="LocalCluster workers "
-                                                "(default: all cores).")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="Address of a running Dask scheduler.")
-                         ] = None,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="LocalCluster workers (default: all cores).")
+    ] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Address of a running Dask scheduler.")] = None,
     task_systems: Annotated[int | None, typer.Option(min=1, help="Systems per task.")] = None,
 ) -> None:
     """Run a study (create or resume its store) on a Dask cluster."""
     from .study import StoreLockedError, format_seconds, run_study
 
     spec = _load_study(study)
-    console.print(f"study {spec.name}: {spec.n_systems} systems x {spec.profiles} profiles x "
-                  f"{len(spec.speeds)} speeds -> {store}")
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
-                  TextColumn("{task.completed}/{task.total} systems"), TimeElapsedColumn(),
-                  TimeRemainingColumn(), console=console) as bar:
+    console.print(
+        f"study {spec.name}: {spec.n_systems} systems x {spec.profiles} profiles x "
+        f"{len(spec.speeds)} speeds -> {store}"
+    )
+    with Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} systems"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
         task = bar.add_task("running", total=spec.n_systems)
         try:
-            stats = run_study(spec, store, workers=workers, scheduler=scheduler,
-                              task_systems=task_systems,
-                              progress=lambda d, t: bar.update(task, completed=d, total=t))
+            stats = run_study(
+                spec,
+                store,
+                workers=workers,
+                scheduler=scheduler,
+                task_systems=task_systems,
+                progress=lambda d, t: bar.update(task, completed=d, total=t),
+            )
         except (ValueError, StoreLockedError, OSError) as exc:
             _fail(str(exc).splitlines()[0])
     if stats.get("failed"):
         first = stats.get("errors", ["?"])[0].splitlines()[0]
-        err_console.print(f"[bold red]error:[/] {escape(str(store))}: {stats['failed']} system(s) "
-                          f"failed and are not marked done ({escape(first)}); finished regions "
-                          f"are kept; fix the cause and run again to resume", highlight=False,
-                          soft_wrap=True)
+        err_console.print(
+            f"[bold red]error:[/] {escape(str(store))}: {stats['failed']} system(s) "
+            f"failed and are not marked done ({escape(first)}); finished regions "
+            f"are kept; fix the cause and run again to resume",
+            highlight=False,
+            soft_wrap=True,
+        )
         raise typer.Exit(1)
-    console.print(f"done: {stats['systems']} systems ({stats['already_done']} were already done), "
-                  f"{stats['tasks']} tasks in {format_seconds(stats['seconds'])}")
+    console.print(
+        f"done: {stats['systems']} systems ({stats['already_done']} were already done), "
+        f"{stats['tasks']} tasks in {format_seconds(stats['seconds'])}"
+    )
 
 
 @study_app.command("status")
@@ -577,16 +702,21 @@ def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
         msg = str(exc).splitlines()[0]
         _fail(msg if msg.startswith(str(store)) else f"{store}: {msg}")
     state = "complete" if st["complete"] else "incomplete"
-    console.print(f"{store}: {st['done']} done, {st['remaining']} remaining, "
-                  f"{st['failed']} failed of {st['total']} systems ({state})")
+    console.print(
+        f"{store}: {st['done']} done, {st['remaining']} remaining, "
+        f"{st['failed']} failed of {st['total']} systems ({state})"
+    )
     if st.get("with_warnings"):
-        console.print(f"{st['with_warnings']} system(s) carry numerical warnings (the store's "
-                      f"'warnings' variable)")
+        console.print(
+            f"{st['with_warnings']} system(s) carry numerical warnings (the store's 'warnings' variable)"
+        )
     if st["remaining"] and st["done"]:
-        console.print(f"ETA: {format_seconds(st['eta_seconds_one_worker'])} on one worker, "
-                      f"{format_seconds(st['eta_seconds_one_worker'] / (os.cpu_count() or 1))} "
-                      f"on {os.cpu_count()} (measured {st['mean_seconds_per_system']:.1f} s per "
-                      f"system)")
+        console.print(
+            f"ETA: {format_seconds(st['eta_seconds_one_worker'])} on one worker, "
+            f"{format_seconds(st['eta_seconds_one_worker'] / (os.cpu_count() or 1))} "
+            f"on {os.cpu_count()} (measured {st['mean_seconds_per_system']:.1f} s per "
+            f"system)"
+        )
 
 
 @study_app.command("verify")
@@ -603,18 +733,19 @@ def study_verify_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
     for p in res["problems"]:
         err_console.print(f"problem: {escape(p)}", highlight=False, soft_wrap=True)
     if res["problems"]:
-        err_console.print(f"{store}: {len(res['problems'])} problem(s) in {res['checked']} done "
-                          f"regions", highlight=False)
+        err_console.print(
+            f"{store}: {len(res['problems'])} problem(s) in {res['checked']} done regions", highlight=False
+        )
         raise typer.Exit(1)
-    console.print(f"{store}: {res['checked']} of {res['total']} regions done, all complete and "
-                  f"finite")
+    console.print(f"{store}: {res['checked']} of {res['total']} regions done, all complete and finite")
 
 
 @study_app.command("figures")
 def study_figures_cmd(
     store: Annotated[Path, typer.Argument(help="Study store.")],
-    outdir: Annotated[Path | None, typer.Option("-o", "--outdir", help="Figure folder "
-                                                "(default: STORE_figures).")] = None,
+    outdir: Annotated[
+        Path | None, typer.Option("-o", "--outdir", help="Figure folder (default: STORE_figures).")
+    ] = None,
 ) -> None:
     """Draw the paper's study figures (Figs. 8-18) from a store."""
     from .plots import study_figures
@@ -632,8 +763,7 @@ def study_figures_cmd(
 
 
 @app.command()
-def check(config: Annotated[Path | None, typer.Argument(help="Run configuration TOML.")] = None
-          ) -> None:
+def check(config: Annotated[Path | None, typer.Argument(help="Run configuration TOML.")] = None) -> None:
     """Validate a run configuration without running it (exit 2 and one line if it is bad).
 
     Checks everything ``run`` checks before its first time step, including the memory
@@ -649,8 +779,16 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
             cfg = load_config(config)
             bridge, train, profiles, speeds, kw = build_run(cfg)
             cost = run_cost(cfg, bridge, train, speeds)
-            time_steps(bridge, train, speeds, None if isinstance(profiles, Spectrum) else profiles,
-                       kw["time_step"], kw["steps_per_period"], kw["integrator"], kw["model"])
+            time_steps(
+                bridge,
+                train,
+                speeds,
+                None if isinstance(profiles, Spectrum) else profiles,
+                kw["time_step"],
+                kw["steps_per_period"],
+                kw["integrator"],
+                kw["model"],
+            )
             for note in plausibility(bridge, train, speeds):
                 warnings.warn(note, UserWarning, stacklevel=1)
         except InputError as exc:
@@ -699,8 +837,7 @@ def main() -> None:
     try:
         code = app(standalone_mode=False)
     except InputError as exc:
-        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False,
-                          soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(2)
     except KeyboardInterrupt:
         err_console.print("aborted")
@@ -720,8 +857,9 @@ def main() -> None:
             err_console.print("aborted")
             sys.exit(130)
         if kind == "click":
-            err_console.print(f"[bold red]error:[/] {escape(exc.format_message())}",
-                              highlight=False, soft_wrap=True)
+            err_console.print(
+                f"[bold red]error:[/] {escape(exc.format_message())}", highlight=False, soft_wrap=True
+            )
             sys.exit(getattr(exc, "exit_code", 1) or 1)
         import traceback
 
@@ -730,9 +868,12 @@ def main() -> None:
             fh.write(f"railbridge {__version__}: {' '.join(sys.argv)}\n")
             traceback.print_exc(file=fh)
         first = (str(exc).splitlines() or [""])[0]
-        err_console.print(f"[bold red]internal error:[/] {escape(type(exc).__name__)}: "
-                          f"{escape(first)} (a bug; the traceback is in {log}; please report it)",
-                          highlight=False, soft_wrap=True)
+        err_console.print(
+            f"[bold red]internal error:[/] {escape(type(exc).__name__)}: "
+            f"{escape(first)} (a bug; the traceback is in {log}; please report it)",
+            highlight=False,
+            soft_wrap=True,
+        )
         sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 

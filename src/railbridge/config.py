@@ -37,16 +37,17 @@ def _speed_list(v: Any) -> Any:
     A list of three numbers used to mean ``[start, stop, step]``; a range is now only
     the table ``{start, stop, step}``, so a list can never be misread.
     """
-    if isinstance(v, list) and v and all(isinstance(x, int | float) and not isinstance(x, bool)
-                                         for x in v):
+    if isinstance(v, list) and v and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
         clean = sorted({float(x) for x in v})
         if clean != [float(x) for x in v]:
             hint = ""
             if len(v) == 3 and v[2] < v[0] < v[1]:
-                hint = (f"; for a range write speeds = {{start = {v[0]:g}, stop = {v[1]:g}, "
-                        f"step = {v[2]:g}}}")
-            warnings.warn(f"analysis.speeds: the list {v} was sorted and duplicates dropped: "
-                          f"{clean} [m/s]{hint}", ConfigWarning, stacklevel=2)
+                hint = f"; for a range write speeds = {{start = {v[0]:g}, stop = {v[1]:g}, step = {v[2]:g}}}"
+            warnings.warn(
+                f"analysis.speeds: the list {v} was sorted and duplicates dropped: {clean} [m/s]{hint}",
+                ConfigWarning,
+                stacklevel=2,
+            )
         return clean
     return v
 
@@ -68,16 +69,21 @@ class SpeedRange(_Strict):
             raise ValueError("stop must be >= start [m/s]")
         n = int(round((self.stop - self.start) / self.step)) + 1
         if n > 10000:
-            raise ValueError(f"{n} speeds from {{start = {self.start:g}, stop = {self.stop:g}, "
-                             f"step = {self.step:g}}}; at most 10000 [m/s]")
+            raise ValueError(
+                f"{n} speeds from {{start = {self.start:g}, stop = {self.stop:g}, "
+                f"step = {self.step:g}}}; at most 10000 [m/s]"
+            )
         return self
 
     def values(self) -> list[float]:
         """The speeds [m/s], ``stop`` included when it is on the grid."""
         n = int(round((self.stop - self.start) / self.step)) + 1
         # 12 significant digits drop the float noise of start + k step (10 + 0.1 k ...).
-        return [float(f"{self.start + k * self.step:.12g}") for k in range(n)
-                if self.start + k * self.step <= self.stop + 1e-9 * max(1.0, abs(self.stop))]
+        return [
+            float(f"{self.start + k * self.step:.12g}")
+            for k in range(n)
+            if self.start + k * self.step <= self.stop + 1e-9 * max(1.0, abs(self.stop))
+        ]
 
 
 class BridgeConfig(_Strict):
@@ -137,7 +143,8 @@ class AnalysisConfig(_Strict):
     """``[analysis]``: speeds [m/s], profiles, seed, time step [s], approach [m] ..."""
 
     speeds: Annotated[SpeedRange | Annotated[list[Speed], Field(min_length=1)], Unit("m/s")] = SpeedRange(
-        start=10.0, stop=90.0, step=1.0)
+        start=10.0, stop=90.0, step=1.0
+    )
     profiles: Annotated[Annotated[int, Field(ge=0, le=1_000_000)] | Literal["auto"], Unit("count")] = 150
     max_profiles: Annotated[int, Field(ge=4, le=1_000_000), Unit("count")] = 1000
     batch_profiles: Annotated[int, Field(ge=4, le=100_000), Unit("count")] = 50
@@ -146,10 +153,10 @@ class AnalysisConfig(_Strict):
     time_step: Annotated[Literal["auto"] | Pos, Unit("s or 'auto'")] = "auto"
     steps_per_period: Annotated[Annotated[int, Field(ge=4, le=10000)] | None, Unit("count")] = None
     integrator: Literal["newmark", "exact-modal"] = DEFAULTS.integrator
-    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False), Unit("m")] = (
-        DEFAULTS.approach)
+    approach: Annotated[float, Field(ge=0, le=10000.0, allow_inf_nan=False), Unit("m")] = DEFAULTS.approach
     free_vibration: Annotated[float, Field(ge=0, le=60.0, allow_inf_nan=False), Unit("s")] = (
-        DEFAULTS.free_vibration)
+        DEFAULTS.free_vibration
+    )
     points: Annotated[int, Field(ge=3, le=10001), Unit("count")] = DEFAULTS.points
 
     @field_validator("speeds", mode="before")
@@ -203,8 +210,7 @@ def _drop_none(d: Any) -> Any:
     return d
 
 
-_KEYS = model_keys(RunConfig, BridgeConfig, TrainConfig, IrregularityConfig, AnalysisConfig,
-                   StatisticsConfig)
+_KEYS = model_keys(RunConfig, BridgeConfig, TrainConfig, IrregularityConfig, AnalysisConfig, StatisticsConfig)
 
 
 def config_from_dict(data: dict, source: str = "config") -> RunConfig:
@@ -230,16 +236,21 @@ def load_config(path: str | Path | None) -> RunConfig:
         updates["train"] = cfg.train.model_copy(update={"file": str(base / cfg.train.file)})
     if cfg.irregularity.profile_file is not None and not Path(cfg.irregularity.profile_file).is_absolute():
         updates["irregularity"] = cfg.irregularity.model_copy(
-            update={"profile_file": str(base / cfg.irregularity.profile_file)})
+            update={"profile_file": str(base / cfg.irregularity.profile_file)}
+        )
     return cfg.model_copy(update=updates) if updates else cfg
 
 
 #: Library arguments -> the run configuration's keys, for messages (InputError.keyed).
 CONFIG_KEYS = {
-    "time_step": "analysis.time_step", "wavelengths": "irregularity.wavelengths",
-    "track_class": "irregularity.quality", "path": "irregularity.profile_file",
-    "interpolation": "irregularity.interpolation", "name": "train.name",
-    "n_profiles": "analysis.profiles", "harmonics": "irregularity.harmonics",
+    "time_step": "analysis.time_step",
+    "wavelengths": "irregularity.wavelengths",
+    "track_class": "irregularity.quality",
+    "path": "irregularity.profile_file",
+    "interpolation": "irregularity.interpolation",
+    "name": "train.name",
+    "n_profiles": "analysis.profiles",
+    "harmonics": "irregularity.harmonics",
 }
 
 
@@ -275,8 +286,12 @@ def _build_run(cfg: RunConfig):
     run_cost(cfg, bridge, train, speeds)  # refuse what cannot fit before allocating anything
     amp = resolved["irregularity"]["amplitude"]
     if irr.psd != "none" and amp > 10.0:
-        warnings.warn(f"irregularity.amplitude: {amp:g} scales the profiles to {amp:g} times the "
-                      f"PSD's (a scale factor, 1 = the PSD itself)", ConfigWarning, stacklevel=2)
+        warnings.warn(
+            f"irregularity.amplitude: {amp:g} scales the profiles to {amp:g} times the "
+            f"PSD's (a scale factor, 1 = the PSD itself)",
+            ConfigWarning,
+            stacklevel=2,
+        )
     if irr.profile_file is not None:
         profiles = read_profile_csv(irr.profile_file, irr.interpolation)
         lo, hi = float(profiles.x[0]), float(profiles.x[-1])
@@ -285,9 +300,11 @@ def _build_run(cfg: RunConfig):
         if lo > need_lo + 1e-9 or hi < bridge.span - 1e-9:
             raise InputError(
                 f"irregularity.profile_file: {irr.profile_file}: covers x = {lo:g} .. {hi:g} m but "
-                f"the train runs over {need_lo:g} .. {bridge.span:g} m (approach + train length)")
+                f"the train runs over {need_lo:g} .. {bridge.span:g} m (approach + train length)"
+            )
         if irr.amplitude is not None:
             from .irregularity import TabulatedProfile
+
             profiles = TabulatedProfile(profiles.x, profiles.r * irr.amplitude, profiles.interpolation)
     elif irr.psd == "none" or an.profiles == 0:
         profiles = None
@@ -314,8 +331,7 @@ MEMORY_FRACTION_WARN = 0.25
 SECONDS_WARN = 3600.0
 
 
-def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int | None = None
-             ) -> dict:
+def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int | None = None) -> dict:
     """Memory and time the run of ``cfg`` needs (:func:`railbridge.simulate.estimate_cost`).
 
     Raises InputError, saying how big the run is, when it cannot fit in the memory this
@@ -338,32 +354,54 @@ def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int 
     n_prof = (an.max_profiles if an.profiles == "auto" else int(an.profiles)) if random else 0
     wl = cfg.resolved()["irregularity"]["wavelengths"]
     lam = float(wl[0]) if random else (0.02 if irr.profile_file is not None else 0.0)
-    cost = estimate_cost(bridge, train, speeds, n_prof, harmonics=irr.harmonics if random else 0,
-                         shortest_wavelength=lam, time_step=an.time_step,
-                         steps_per_period=an.steps_per_period, integrator=an.integrator,
-                         model=cfg.train.model, approach=an.approach,
-                         free_vibration=an.free_vibration, workers=workers)
+    cost = estimate_cost(
+        bridge,
+        train,
+        speeds,
+        n_prof,
+        harmonics=irr.harmonics if random else 0,
+        shortest_wavelength=lam,
+        time_step=an.time_step,
+        steps_per_period=an.steps_per_period,
+        integrator=an.integrator,
+        model=cfg.train.model,
+        approach=an.approach,
+        free_vibration=an.free_vibration,
+        workers=workers,
+    )
     # The bootstrap holds K resample counts over N0 profiles (float64) a few times over.
     cost["memory_bytes"] = max(cost["memory_bytes"], 24.0 * cfg.statistics.resamples * n_prof)
     avail = available_memory()
     cost["available_bytes"] = avail
     gib = cost["memory_bytes"] / 2**30
-    size = (f"{len(speeds)} speeds x {n_prof} profiles + reference, {cost['time_steps']:.3g} time "
-            f"steps, about {gib:.3g} GiB")
+    size = (
+        f"{len(speeds)} speeds x {n_prof} profiles + reference, {cost['time_steps']:.3g} time "
+        f"steps, about {gib:.3g} GiB"
+    )
     per_analysis = cost["time_steps"] / len(speeds)
     if not per_analysis <= MAX_STEPS_PER_ANALYSIS:
-        raise InputError(f"analysis.time_step: {per_analysis:.3g} time steps per speed "
-                         f"(at most {MAX_STEPS_PER_ANALYSIS:.0e}); use time_step = 'auto'")
+        raise InputError(
+            f"analysis.time_step: {per_analysis:.3g} time steps per speed "
+            f"(at most {MAX_STEPS_PER_ANALYSIS:.0e}); use time_step = 'auto'"
+        )
     if not cost["memory_bytes"] <= MEMORY_FRACTION_LIMIT * avail:
-        raise InputError(f"analysis.profiles: the run needs {size} of memory but this machine "
-                         f"has {avail / 2**30:.3g} GiB available; use fewer profiles, "
-                         f"harmonics or speeds")
+        raise InputError(
+            f"analysis.profiles: the run needs {size} of memory but this machine "
+            f"has {avail / 2**30:.3g} GiB available; use fewer profiles, "
+            f"harmonics or speeds"
+        )
     if cost["memory_bytes"] > MEMORY_FRACTION_WARN * avail:
-        warnings.warn(f"the run needs about {gib:.3g} GiB of the {avail / 2**30:.3g} GiB "
-                      f"available ({size})", ConfigWarning, stacklevel=2)
+        warnings.warn(
+            f"the run needs about {gib:.3g} GiB of the {avail / 2**30:.3g} GiB available ({size})",
+            ConfigWarning,
+            stacklevel=2,
+        )
     if cost["seconds"] > SECONDS_WARN:
-        warnings.warn(f"the run is estimated at {cost['seconds'] / 3600:.3g} h on this machine "
-                      f"({size})", ConfigWarning, stacklevel=2)
+        warnings.warn(
+            f"the run is estimated at {cost['seconds'] / 3600:.3g} h on this machine ({size})",
+            ConfigWarning,
+            stacklevel=2,
+        )
     return cost
 
 
@@ -371,11 +409,18 @@ def analysis_options(cfg: RunConfig) -> AnalysisOptions:
     """The :class:`railbridge.options.AnalysisOptions` a run configuration sets."""
     an = cfg.analysis
     wl = cfg.resolved()["irregularity"]["wavelengths"]
-    return AnalysisOptions(model=cfg.train.model, integrator=an.integrator,
-                           time_step=an.time_step, steps_per_period=an.steps_per_period,
-                           approach=an.approach, free_vibration=an.free_vibration,
-                           points=an.points, harmonics=cfg.irregularity.harmonics,
-                           wavelengths=(float(wl[0]), float(wl[1])), seed=an.seed)
+    return AnalysisOptions(
+        model=cfg.train.model,
+        integrator=an.integrator,
+        time_step=an.time_step,
+        steps_per_period=an.steps_per_period,
+        approach=an.approach,
+        free_vibration=an.free_vibration,
+        points=an.points,
+        harmonics=cfg.irregularity.harmonics,
+        wavelengths=(float(wl[0]), float(wl[1])),
+        seed=an.seed,
+    )
 
 
 def _kwargs(cfg: RunConfig) -> dict:
@@ -390,15 +435,17 @@ class GridConfig(_Strict):
     """``[grid]`` of a study: spans [m], frequencies, masses, damping laws, qualities."""
 
     spans: Annotated[Annotated[list[Span], Field(min_length=1)] | None, Unit("m")] = None
-    frequencies: Annotated[Annotated[int, Field(ge=1, le=1000)] | list[Frequency] | None,
-                           Unit("Hz or count")] = None
+    frequencies: Annotated[
+        Annotated[int, Field(ge=1, le=1000)] | list[Frequency] | None, Unit("Hz or count")
+    ] = None
     masses: Annotated[Annotated[int, Field(ge=1, le=1000)] | None, Unit("count")] = None
     mass_per_length_min: Annotated[tuple[float, float] | None, Unit("kg/m: a + b L")] = None
     mass_per_length_max: Annotated[tuple[float, float] | None, Unit("kg/m: a + b L")] = None
     damping: list[Literal["steel", "prestressed", "reinforced"]] | None = Field(None, min_length=1)
     additional_damping: bool | None = None
-    qualities: Annotated[list[Annotated[float, Field(ge=0, le=1)]] | None,
-                         Unit("a in [0, 1]")] = Field(None, min_length=1)
+    qualities: Annotated[list[Annotated[float, Field(ge=0, le=1)]] | None, Unit("a in [0, 1]")] = Field(
+        None, min_length=1
+    )
 
     @field_validator("spans", mode="before")
     @classmethod
@@ -453,8 +500,7 @@ class StudyConfig(_Strict):
 
         from .study import StudySpec, preset
 
-        base = preset(self.preset) if self.preset else StudySpec(name=self.name or "study",
-                                                                 spans=(30.0,))
+        base = preset(self.preset) if self.preset else StudySpec(name=self.name or "study", spans=(30.0,))
         upd: dict[str, Any] = {}
         if self.name:
             upd["name"] = self.name
@@ -497,8 +543,16 @@ class StudyConfig(_Strict):
         an = self.analysis
         if an.speeds is not None:
             upd["speeds"] = tuple(AnalysisConfig(speeds=an.speeds).speed_values())
-        for key in ("profiles", "seed", "modes", "steps_per_period", "integrator", "approach",
-                    "free_vibration", "points"):
+        for key in (
+            "profiles",
+            "seed",
+            "modes",
+            "steps_per_period",
+            "integrator",
+            "approach",
+            "free_vibration",
+            "points",
+        ):
             if getattr(an, key) is not None:
                 upd[key] = getattr(an, key)
         if self.statistics is not None:
@@ -514,8 +568,9 @@ class StudyConfig(_Strict):
         return spec
 
 
-_STUDY_KEYS = model_keys(StudyConfig, GridConfig, StudyAnalysisConfig, TrainConfig,
-                         IrregularityConfig, StatisticsConfig)
+_STUDY_KEYS = model_keys(
+    StudyConfig, GridConfig, StudyAnalysisConfig, TrainConfig, IrregularityConfig, StatisticsConfig
+)
 
 
 def load_study(name_or_path: str | Path):

@@ -79,8 +79,11 @@ def unit_of(model: type | None, loc: tuple) -> str | None:
             continue
         chosen = [m for m in candidates if part in m.model_fields]
         if not chosen:  # a discriminator tag, or a type name pydantic put in the location
-            tagged = [m for m in candidates if "kind" in m.model_fields
-                      and part in get_args(m.model_fields["kind"].annotation)]
+            tagged = [
+                m
+                for m in candidates
+                if "kind" in m.model_fields and part in get_args(m.model_fields["kind"].annotation)
+            ]
             candidates = tagged or candidates
             continue
         info = chosen[0].model_fields[part]
@@ -100,8 +103,7 @@ def _suggest(key: str, choices: Iterable[str]) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def format_validation_error(exc: object, known_keys: Iterable[str] = (),
-                            model: type | None = None) -> str:
+def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: type | None = None) -> str:
     """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
     ``known_keys`` feeds the "did you mean" suggestion for unknown keys; the unit is the
@@ -116,8 +118,11 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (),
     err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     # Pydantic puts union members ("tuple[...]", "constrained-int", a union tag) in the
     # location; keep only the keys and list indices a person wrote.
-    parts = [f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]
-             if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)]
+    parts = [
+        f"[{p}]" if isinstance(p, int) else str(p)
+        for p in err["loc"]
+        if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)
+    ]
     loc = ".".join(parts).replace(".[", "[") or "(top level)"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":

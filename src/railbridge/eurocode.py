@@ -95,12 +95,19 @@ def irregularity_factor(span: float, frequency: float, speed: float | np.ndarray
     """
     alpha = np.minimum(np.asarray(speed, float) / 22.0, 1.0)
     L = float(span)
-    return alpha / 100.0 * (56.0 * math.exp(-((L / 10.0) ** 2))
-                            + 50.0 * (L * frequency / 80.0 - 1.0) * math.exp(-((L / 20.0) ** 2)))
+    return (
+        alpha
+        / 100.0
+        * (
+            56.0 * math.exp(-((L / 10.0) ** 2))
+            + 50.0 * (L * frequency / 80.0 - 1.0) * math.exp(-((L / 20.0) ** 2))
+        )
+    )
 
 
-def chi_ec(span: float, frequency: float, speed: float | np.ndarray = 22.0,
-           careful_maintenance: bool = False) -> np.ndarray:
+def chi_ec(
+    span: float, frequency: float, speed: float | np.ndarray = 22.0, careful_maintenance: bool = False
+) -> np.ndarray:
     """Eurocode amplification ``1 + phi`` (standard track) or ``1 + phi/2`` (carefully maintained)."""
     phi = irregularity_factor(span, frequency, speed)
     return 1.0 + (0.5 * phi if careful_maintenance else phi)
@@ -135,11 +142,17 @@ def eurocode_check(span: float, frequency: float, speed: float = 22.0) -> Euroco
     lo, hi = float(frequency_lower(span)), float(frequency_upper(span))
     phi = float(irregularity_factor(span, frequency, speed))
     return EurocodeCheck(
-        span=float(span), frequency=float(frequency), speed=float(speed),
-        frequency_lower=lo, frequency_upper=hi, frequency_in_band=bool(lo <= frequency <= hi),
+        span=float(span),
+        frequency=float(frequency),
+        speed=float(speed),
+        frequency_lower=lo,
+        frequency_upper=hi,
+        frequency_in_band=bool(lo <= frequency <= hi),
         damping_steel=float(damping_lower_limit(span, "steel")),
         damping_prestressed=float(damping_lower_limit(span, "prestressed")),
         damping_reinforced=float(damping_lower_limit(span, "reinforced")),
         additional_damping=float(additional_damping(span)),
-        phi=phi, chi_ec=1.0 + phi, chi_ec_careful=1.0 + 0.5 * phi,
+        phi=phi,
+        chi_ec=1.0 + phi,
+        chi_ec_careful=1.0 + 0.5 * phi,
     )

@@ -142,14 +142,14 @@ class Spectrum:
         return self.variance_factor * float(np.trapezoid(self(om), om))
 
 
-def german_spectrum(quality: float = 1.0,
-                    wavelengths: tuple[float, float] = DEFAULTS.wavelengths) -> Spectrum:
+def german_spectrum(
+    quality: float = 1.0, wavelengths: tuple[float, float] = DEFAULTS.wavelengths
+) -> Spectrum:
     """The paper's spectrum: German PSD, a = ``quality``, wavelengths 2-100 m by default."""
     return Spectrum("german", float(quality), _check_band(wavelengths), 1.0 / (2.0 * math.pi))
 
 
-def fra_spectrum(track_class: int = 6,
-                 wavelengths: tuple[float, float] = (1.524, 304.8)) -> Spectrum:
+def fra_spectrum(track_class: int = 6, wavelengths: tuple[float, float] = (1.524, 304.8)) -> Spectrum:
     """FRA class ``track_class`` spectrum, wavelengths 1.524-304.8 m by default."""
     fra_psd(np.array([1.0]), track_class)  # validates the class
     return Spectrum("fra", float(track_class), _check_band(wavelengths), 1.0)
@@ -212,8 +212,8 @@ class HarmonicProfiles:
         c = coef[None, :] * np.exp(1j * self.phase)  # (P, J)
         out = np.empty((x.size, self.n_profiles))
         for s in range(0, x.size, chunk):
-            e = np.exp(1j * np.outer(x[s:s + chunk], self.omega))  # (n, J)
-            out[s:s + chunk] = (e @ c.T).real
+            e = np.exp(1j * np.outer(x[s : s + chunk], self.omega))  # (n, J)
+            out[s : s + chunk] = (e @ c.T).real
         return out
 
     def evaluate_grid(self, x_start: float, h: float, n: int, block: int = 64) -> np.ndarray:
@@ -248,16 +248,20 @@ class HarmonicProfiles:
         carrier = np.exp(1j * self.omega[0] * x)  # (n,)
         shift = np.exp(1j * dom * x_start * np.arange(J))  # (J,)
         for s in range(0, P, block):
-            c = self.amplitude * shift * np.exp(1j * self.phase[s:s + block])  # (b, J)
+            c = self.amplitude * shift * np.exp(1j * self.phase[s : s + block])  # (b, J)
             for d in range(3):
                 sums = czt(c * (1j * self.omega) ** d, axis=-1)  # (b, n)
-                out[d, :, s:s + block] = (sums * carrier).real.T
+                out[d, :, s : s + block] = (sums * carrier).real.T
         return out
 
 
-def harmonic_profiles(spectrum: Spectrum, n_profiles: int, harmonics: int = DEFAULTS.harmonics,
-                      seed: int | np.random.SeedSequence | None = 0,
-                      first_profile: int = 0) -> HarmonicProfiles:
+def harmonic_profiles(
+    spectrum: Spectrum,
+    n_profiles: int,
+    harmonics: int = DEFAULTS.harmonics,
+    seed: int | np.random.SeedSequence | None = 0,
+    first_profile: int = 0,
+) -> HarmonicProfiles:
     """Draw random profiles from a spectrum.
 
     Parameters

@@ -259,10 +259,20 @@ def wheel_input(xi: float, on: bool, v: float, md: Modes, rl: Rail, wk: Work) ->
     return gi, w0, w1
 
 
-
 @_stage
-def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float, dt: float,
-             md: Modes, vh: Vehicles, ax: Axles, rl: Rail, wk: Work) -> None:
+def add_axle(
+    i: int,
+    j: int,
+    on: bool,
+    cell: tuple[int, float, float],
+    v: float,
+    dt: float,
+    md: Modes,
+    vh: Vehicles,
+    ax: Axles,
+    rl: Rail,
+    wk: Work,
+) -> None:
     """One axle's terms of the coupled system (eqs. M4, M8), with the wheel predictors in ``wk``."""
     nj, o = vh.n_int[j], vh.offset[j]
     P = wk.yw.shape[0]
@@ -280,8 +290,9 @@ def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float,
     N = md.kappa.shape[0]
     vv = v * v
     for p in range(P):  # the axle force R (M4) at the predicted state, without the q'' terms
-        wk.e[p] = (ax.load[i] - kww * wk.yw[p] - cww * wk.dyw[p]
-                   - mw * vv * (w0 * d2[gi, p] + w1 * d2[gi + 1, p]))
+        wk.e[p] = (
+            ax.load[i] - kww * wk.yw[p] - cww * wk.dyw[p] - mw * vv * (w0 * d2[gi, p] + w1 * d2[gi + 1, p])
+        )
     if mw != 0.0:
         for n in range(N):
             c1 = 2.0 * v * mw * wk.dphi[n]
@@ -304,7 +315,8 @@ def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float,
             wk.s_bb[n, m] += wk.phi[n] * (
                 mw * wk.phi[m]
                 + md.gamma[m] * (2.0 * v * mw * wk.dphi[m] + cww * wk.phi[m])
-                + md.beta[m] * (mw * vv * wk.ddphi[m] + cww * v * wk.dphi[m] + kww * wk.phi[m]))
+                + md.beta[m] * (mw * vv * wk.ddphi[m] + cww * v * wk.dphi[m] + kww * wk.phi[m])
+            )
     for a in range(nj):
         ca, ka = ax.c0w[i, a], ax.k0w[i, a]
         cf = 0.5 * dt * ca + 0.25 * dt * dt * ka
@@ -312,8 +324,9 @@ def add_axle(i: int, j: int, on: bool, cell: tuple[int, float, float], v: float,
             for n in range(N):
                 wk.s_bv[j, n, a] += wk.phi[n] * cf
         for n in range(N):
-            wk.s_vb[j, a, n] += (md.gamma[n] * ca * wk.phi[n]
-                                 + md.beta[n] * (ka * wk.phi[n] + ca * v * wk.dphi[n]))
+            wk.s_vb[j, a, n] += md.gamma[n] * ca * wk.phi[n] + md.beta[n] * (
+                ka * wk.phi[n] + ca * v * wk.dphi[n]
+            )
 
 
 @_stage
@@ -461,12 +474,24 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
     N, P = st.q.shape
     for p in range(P):  # the sample after the largest one has come: refine
         if pk.w_pending[p] and not crossing:
-            pk.w_peak[p] = parabola_peak(pk.w_t_before[p], pk.w_before[p], pk.w_time[p], pk.w[p],
-                                         t, value_at(pk.shapes, st.q, pk.w_point[p], p))
+            pk.w_peak[p] = parabola_peak(
+                pk.w_t_before[p],
+                pk.w_before[p],
+                pk.w_time[p],
+                pk.w[p],
+                t,
+                value_at(pk.shapes, st.q, pk.w_point[p], p),
+            )
         pk.w_pending[p] = False
         if pk.a_pending[p] and not crossing:
-            pk.a_peak[p] = parabola_peak(pk.a_t_before[p], pk.a_before[p], pk.a_time[p], pk.a[p],
-                                         t, value_at(pk.shapes, st.ddq, pk.a_point[p], p))
+            pk.a_peak[p] = parabola_peak(
+                pk.a_t_before[p],
+                pk.a_before[p],
+                pk.a_time[p],
+                pk.a[p],
+                t,
+                value_at(pk.shapes, st.ddq, pk.a_point[p], p),
+            )
         pk.a_pending[p] = False
     refine = not (crossing or pk.last_crossing[0])
     bw, ba = wk.bound[0], wk.bound[1]
@@ -655,8 +680,21 @@ def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
 
 
 @_stage
-def substep(t: float, h: float, crossing: bool, v: float, first: int, last: int, md: Modes,
-            vh: Vehicles, ax: Axles, rl: Rail, st: State, pk: Peaks, wk: Work) -> None:
+def substep(
+    t: float,
+    h: float,
+    crossing: bool,
+    v: float,
+    first: int,
+    last: int,
+    md: Modes,
+    vh: Vehicles,
+    ax: Axles,
+    rl: Rail,
+    st: State,
+    pk: Peaks,
+    wk: Work,
+) -> None:
     """One (sub-)step ``t - h -> t`` of all stages (M9-M16); an axle acts on the bridge
     when it is on it at the step's midpoint."""
     predict_modes(md, st, wk)
@@ -698,10 +736,26 @@ def finite_and_bounded(q: np.ndarray, limit: float) -> bool:
 
 
 @_jit
-def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.ndarray,
-        md: Modes, vh: Vehicles, md_sub: Modes, vh_sub: Vehicles, ax: Axles, rl: Rail,
-        st: State, pk: Peaks, wk: Work, hist: np.ndarray, rec_every: int,
-        limit: float) -> tuple[int, int]:
+def run(
+    v: float,
+    dt: float,
+    n_steps: int,
+    zeta: float,
+    exact: bool,
+    events: np.ndarray,
+    md: Modes,
+    vh: Vehicles,
+    md_sub: Modes,
+    vh_sub: Vehicles,
+    ax: Axles,
+    rl: Rail,
+    st: State,
+    pk: Peaks,
+    wk: Work,
+    hist: np.ndarray,
+    rec_every: int,
+    limit: float,
+) -> tuple[int, int]:
     """Integrate up to ``n_steps`` steps of ``dt`` [s].
 
     A step that contains support crossings (``events`` [s], sorted) is split into
@@ -746,8 +800,21 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
             if not regular:
                 modes_for_step(md_sub, h, exact)
                 vehicles_for_step(vh_sub, first, last, h)
-            substep(tb, h, crossing, v, first, last, md if regular else md_sub,
-                    vh if regular else vh_sub, ax, rl, st, pk, wk)
+            substep(
+                tb,
+                h,
+                crossing,
+                v,
+                first,
+                last,
+                md if regular else md_sub,
+                vh if regular else vh_sub,
+                ax,
+                rl,
+                st,
+                pk,
+                wk,
+            )
             ta = tb
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
@@ -761,8 +828,9 @@ def run(v: float, dt: float, n_steps: int, zeta: float, exact: bool, events: np.
     return 0, n_steps
 
 
-def integrate(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
-              points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
+def integrate(
+    sys: CoupledSystem, excitation: WheelInput, state0: InitialState, points: np.ndarray, record: bool = False
+) -> dict[str, np.ndarray]:
     """Integrate all profiles of one speed with the compiled kernel.
 
     Parameters
@@ -788,9 +856,14 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
     N, P = sys.n_modes, excitation.n_profiles
     u, vel, acc = (np.ascontiguousarray(a, dtype=float) for a in state0[:3])
     NI = sys.n_internal
-    st = State(u[:N].copy(), vel[:N].copy(), acc[:N].copy(),
-               u[N:].copy() if NI else np.zeros((0, P)), vel[N:].copy() if NI else np.zeros((0, P)),
-               acc[N:].copy() if NI else np.zeros((0, P)))
+    st = State(
+        u[:N].copy(),
+        vel[:N].copy(),
+        acc[:N].copy(),
+        u[N:].copy() if NI else np.zeros((0, P)),
+        vel[N:].copy() if NI else np.zeros((0, P)),
+        acc[N:].copy() if NI else np.zeros((0, P)),
+    )
     dt = sys.dt
     d_inv = np.zeros_like(sys.m00)
     for j in range(sys.n_int.size):
@@ -804,36 +877,100 @@ def integrate(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
     shapes = np.ascontiguousarray(sys.mode_shapes(points))
     pred, beta, gamma = bridge_coefficients(sys)
     mb = sys.modal_mass
-    md = Modes(float(sys.span), float(mb), 2.0 * sys.zeta * mb * sys.omega, mb * sys.omega**2,
-               np.arange(1, N + 1) * math.pi / sys.span, pred, beta, gamma)
-    vh = Vehicles(sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, np.asarray(state0[3], np.int64),
-                  sys.m00, sys.c00, sys.k00, d_inv)
+    md = Modes(
+        float(sys.span),
+        float(mb),
+        2.0 * sys.zeta * mb * sys.omega,
+        mb * sys.omega**2,
+        np.arange(1, N + 1) * math.pi / sys.span,
+        pred,
+        beta,
+        gamma,
+    )
+    vh = Vehicles(
+        sys.n_int,
+        sys.dof_off,
+        sys.ax_lo,
+        sys.ax_hi,
+        np.asarray(state0[3], np.int64),
+        sys.m00,
+        sys.c00,
+        sys.k00,
+        d_inv,
+    )
     ax = Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w)
     rl = Rail(float(excitation.x_start), float(excitation.h), excitation.data)
     out = empty_peaks(P)
-    pk = Peaks(shapes, np.abs(shapes).max(axis=0), np.zeros(P), np.zeros(P),
-               out["deflection_point"], out["acceleration_point"], out["deflection_time"],
-               out["acceleration_time"], out["peak_deflection"], out["peak_acceleration"],
-               np.zeros(P), np.zeros(P), np.zeros(P), np.zeros(P), np.zeros(P, np.bool_),
-               np.zeros(P, np.bool_), st.q.copy(), st.ddq.copy(), np.zeros(1),
-               np.zeros(1, np.bool_))
+    pk = Peaks(
+        shapes,
+        np.abs(shapes).max(axis=0),
+        np.zeros(P),
+        np.zeros(P),
+        out["deflection_point"],
+        out["acceleration_point"],
+        out["deflection_time"],
+        out["acceleration_time"],
+        out["peak_deflection"],
+        out["peak_acceleration"],
+        np.zeros(P),
+        np.zeros(P),
+        np.zeros(P),
+        np.zeros(P),
+        np.zeros(P, np.bool_),
+        np.zeros(P, np.bool_),
+        st.q.copy(),
+        st.ddq.copy(),
+        np.zeros(1),
+        np.zeros(1, np.bool_),
+    )
     V, nmax = sys.m00.shape[0], sys.m00.shape[1]
-    wk = Work(np.empty((N, P)), np.empty((N, P)), np.empty((N, P)), np.empty((N, N)),
-              np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)), np.empty((NI, P)),
-              np.zeros((V, N, nmax)), np.zeros((V, nmax, N)), np.zeros((V, nmax, N)),
-              np.zeros(V, np.bool_), np.empty(P), np.empty(P), np.empty(P),
-              np.empty(N), np.empty(N), np.empty(N), np.empty((2, P)))
+    wk = Work(
+        np.empty((N, P)),
+        np.empty((N, P)),
+        np.empty((N, P)),
+        np.empty((N, N)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
+        np.zeros((V, N, nmax)),
+        np.zeros((V, nmax, N)),
+        np.zeros((V, nmax, N)),
+        np.zeros(V, np.bool_),
+        np.empty(P),
+        np.empty(P),
+        np.empty(P),
+        np.empty(N),
+        np.empty(N),
+        np.empty(N),
+        np.empty((2, P)),
+    )
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
-    bad, done = run(float(sys.speed), float(dt), int(sys.n_steps), float(sys.zeta),
-                    sys.integrator == "exact-modal", support_crossings(sys), md, vh,
-                    md._replace(pred=np.zeros_like(pred), beta=np.zeros_like(beta),
-                                gamma=np.zeros_like(gamma)),
-                    vh._replace(d_inv=np.zeros_like(d_inv)), ax, rl, st, pk, wk, hist,
-                    1 if record else 0, divergence_limit(sys))
+    bad, done = run(
+        float(sys.speed),
+        float(dt),
+        int(sys.n_steps),
+        float(sys.zeta),
+        sys.integrator == "exact-modal",
+        support_crossings(sys),
+        md,
+        vh,
+        md._replace(pred=np.zeros_like(pred), beta=np.zeros_like(beta), gamma=np.zeros_like(gamma)),
+        vh._replace(d_inv=np.zeros_like(d_inv)),
+        ax,
+        rl,
+        st,
+        pk,
+        wk,
+        hist,
+        1 if record else 0,
+        divergence_limit(sys),
+    )
     if bad:
         raise NumericalError(
             f"integration diverged or became non-finite at t = {bad * dt:.4g} s "
-            f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)")
+            f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)"
+        )
     out["steps"] = done
     if record:
         out["history"] = hist

@@ -72,8 +72,15 @@ class AnalysisOptions:
 
     def simulate_kwargs(self) -> dict:
         """The keyword arguments of :func:`railbridge.simulate.simulate` these options set."""
-        keys = ("model", "time_step", "steps_per_period", "approach", "free_vibration", "points",
-                "integrator")
+        keys = (
+            "model",
+            "time_step",
+            "steps_per_period",
+            "approach",
+            "free_vibration",
+            "points",
+            "integrator",
+        )
         return {k: v for k, v in asdict(self).items() if k in keys}
 
 

@@ -33,8 +33,15 @@ import xarray as xr
 from . import __version__
 from .errors import InputError
 
-__all__ = ["MARKER", "check_outdir", "output_lock", "write_run", "run_id_of", "bootstrap_report",
-           "fit_report"]
+__all__ = [
+    "MARKER",
+    "check_outdir",
+    "output_lock",
+    "write_run",
+    "run_id_of",
+    "bootstrap_report",
+    "fit_report",
+]
 
 #: Marks a folder written by ``railbridge run`` (only such a folder is ever replaced).
 MARKER = ".railbridge-run.json"
@@ -58,11 +65,15 @@ def check_outdir(outdir: Path, overwrite: bool) -> None:
         raise InputError(f"cannot write in {parent}", f"-o {outdir}")
     if outdir.is_dir() and any(outdir.iterdir()):
         if not overwrite:
-            raise InputError("exists and is not empty; use --overwrite to replace it as a whole, "
-                             "or choose another folder", f"-o {outdir}")
+            raise InputError(
+                "exists and is not empty; use --overwrite to replace it as a whole, or choose another folder",
+                f"-o {outdir}",
+            )
         if not (outdir / MARKER).is_file():
-            raise InputError(f"is not the output folder of a railbridge run (no {MARKER}); it "
-                             f"will not be replaced", f"-o {outdir}")
+            raise InputError(
+                f"is not the output folder of a railbridge run (no {MARKER}); it will not be replaced",
+                f"-o {outdir}",
+            )
         if not os.access(outdir.resolve().parent, os.W_OK | os.X_OK):
             raise InputError("cannot replace it (its parent is not writable)", f"-o {outdir}")
 
@@ -117,10 +128,19 @@ def _replace(tmp: Path, outdir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def write_run(ds: xr.Dataset, resolved: dict, outdir: Path, *, pf: float, resamples: int,
-              acceleration_limit: float, significance: float, seed: int,
-              histories: dict[float, xr.Dataset] | None = None,
-              notes: list[str] | None = None) -> tuple[xr.Dataset, dict]:
+def write_run(
+    ds: xr.Dataset,
+    resolved: dict,
+    outdir: Path,
+    *,
+    pf: float,
+    resamples: int,
+    acceleration_limit: float,
+    significance: float,
+    seed: int,
+    histories: dict[float, xr.Dataset] | None = None,
+    notes: list[str] | None = None,
+) -> tuple[xr.Dataset, dict]:
     """Analyse a run's peaks and write its whole output folder as one unit.
 
     Parameters
@@ -149,24 +169,39 @@ def write_run(ds: xr.Dataset, resolved: dict, outdir: Path, *, pf: float, resamp
 
     run_id = uuid.uuid4().hex
     ds = ds.merge(analyse(ds, pf=pf, resamples=resamples, seed=seed))
-    notes = list(dict.fromkeys([*(notes or []), *json.loads(ds.attrs.get("warnings", "[]")),
-                                *range_notes(ds)]))
-    ds.attrs.update(config=json.dumps(resolved), railbridge_version=__version__, seed=seed,
-                    resamples=resamples, run_id=run_id, warnings=json.dumps(notes))
+    notes = list(
+        dict.fromkeys([*(notes or []), *json.loads(ds.attrs.get("warnings", "[]")), *range_notes(ds)])
+    )
+    ds.attrs.update(
+        config=json.dumps(resolved),
+        railbridge_version=__version__,
+        seed=seed,
+        resamples=resamples,
+        run_id=run_id,
+        warnings=json.dumps(notes),
+    )
     info = run_summary(ds, pf=pf, acceleration_limit=acceleration_limit)
     info = {"run_id": run_id, **info, "warnings": notes}
     if "required_profiles" in ds.attrs:
         required = int(ds.attrs["required_profiles"])
-        info["adaptive"] = {"profiles_run": int(ds.sizes["profile"]),
-                            "required": required if required >= 0 else None,
-                            "converged": bool(ds.attrs["adaptive_converged"]),
-                            "criterion": float(ds.attrs["adaptive_criterion"])}
+        info["adaptive"] = {
+            "profiles_run": int(ds.sizes["profile"]),
+            "required": required if required >= 0 else None,
+            "converged": bool(ds.attrs["adaptive_converged"]),
+            "criterion": float(ds.attrs["adaptive_criterion"]),
+        }
     if ds.sizes["profile"] >= 8:
-        fits = {q: fit_distributions(ds[f"peak_{q}"], significance)
-                for q in ("deflection", "acceleration")}
-        info["fits"] = {q: {str(d): {"acceptance_rate": float(f.acceptance_rate.sel(distribution=d)),
-                                     "mean_p_value": float(f.mean_p_value.sel(distribution=d))}
-                            for d in f.distribution.values} for q, f in fits.items()}
+        fits = {q: fit_distributions(ds[f"peak_{q}"], significance) for q in ("deflection", "acceleration")}
+        info["fits"] = {
+            q: {
+                str(d): {
+                    "acceptance_rate": float(f.acceptance_rate.sel(distribution=d)),
+                    "mean_p_value": float(f.mean_p_value.sel(distribution=d)),
+                }
+                for d in f.distribution.values
+            }
+            for q, f in fits.items()
+        }
     reasons = info.pop("not_estimable")
     info = json_ready(info, reasons)
     for key in list(reasons):
@@ -180,8 +215,11 @@ def write_run(ds: xr.Dataset, resolved: dict, outdir: Path, *, pf: float, resamp
             warnings.simplefilter("ignore", UserWarning)  # zarr v3 consolidated-metadata note
             ds.to_zarr(tmp / "results.zarr", mode="w")
             for v, th in (histories or {}).items():
-                th.to_zarr(tmp / "histories.zarr", group=f"v{float(v):g}",
-                           mode="a" if (tmp / "histories.zarr").exists() else "w")
+                th.to_zarr(
+                    tmp / "histories.zarr",
+                    group=f"v{float(v):g}",
+                    mode="a" if (tmp / "histories.zarr").exists() else "w",
+                )
         (tmp / "config.toml").write_text(tomli_w.dumps(resolved))
         (tmp / "summary.json").write_text(json.dumps(info, indent=2, allow_nan=False))
         rows = json_ready(statistics_table(ds))
@@ -205,8 +243,10 @@ def _example_profiles(resolved: dict, path: Path, plot) -> None:
 
     x = np.arange(0.0, 50.0, 0.05)
     seed = int(resolved["analysis"]["seed"])
-    curves = {f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
-              for a in (0.0, 0.5, 1.0)}
+    curves = {
+        f"a = {a:g}": harmonic_profiles(german_spectrum(a), 1, seed=seed).evaluate(x)[:, 0]
+        for a in (0.0, 0.5, 1.0)
+    }
     plot(x, curves, path)
 
 
@@ -218,9 +258,14 @@ def _cell(x, kind: str = "g") -> str:
     return str(int(x)) if kind == "d" else repr(x)
 
 
-def bootstrap_report(ds: xr.Dataset, out: Path, quantity: str = "acceleration",
-                     resamples: int | None = None, seed: int | None = None,
-                     speed: float | None = None) -> dict:
+def bootstrap_report(
+    ds: xr.Dataset,
+    out: Path,
+    quantity: str = "acceleration",
+    resamples: int | None = None,
+    seed: int | None = None,
+    speed: float | None = None,
+) -> dict:
     """The modified bootstrap study (paper §3.2) of a run's peaks, written to ``out``.
 
     Writes ``bootstrap_{quantity}.json`` (the required profiles per criterion, tied to
@@ -251,9 +296,15 @@ def bootstrap_report(ds: xr.Dataset, out: Path, quantity: str = "acceleration",
     resamples = resamples or int(ds.attrs.get("resamples", 5000))
     seed = int(ds.attrs.get("seed", 0)) if seed is None else seed
     peaks = ds[f"peak_{quantity}"]
-    meta: dict = {"run_id": run_id_of(ds), "quantity": quantity, "resamples": resamples,
-                  "seed": seed, "definition": REQUIRED_PROFILES_DEFINITION.replace(
-                      "over peak deflection and peak acceleration", f"for peak {quantity}")}
+    meta: dict = {
+        "run_id": run_id_of(ds),
+        "quantity": quantity,
+        "resamples": resamples,
+        "seed": seed,
+        "definition": REQUIRED_PROFILES_DEFINITION.replace(
+            "over peak deflection and peak acceleration", f"for peak {quantity}"
+        ),
+    }
     reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
     if reason is not None:
         meta.update(required_profiles=None, not_estimable=reason)
@@ -269,39 +320,62 @@ def bootstrap_report(ds: xr.Dataset, out: Path, quantity: str = "acceleration",
         by_limit[label] = worst
         required[label] = None if None in worst else max(worst)
     meta["required_profiles"] = required
-    (out / f"bootstrap_{quantity}.json").write_text(json.dumps(json_ready(meta), indent=2,
-                                                               allow_nan=False))
+    (out / f"bootstrap_{quantity}.json").write_text(json.dumps(json_ready(meta), indent=2, allow_nan=False))
     with open(out / f"bootstrap_{quantity}.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["speed", "a", "b", "c"] + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
-                   + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS])
+        w.writerow(
+            ["speed", "a", "b", "c"]
+            + [f"required_mean_{100 * x:g}%" for x in SLOPE_LIMITS]
+            + [f"required_std_{100 * x:g}%" for x in SLOPE_LIMITS]
+        )
         for k, v in enumerate(ds.speed.values):
-            w.writerow([float(v)] + [_cell(cv[f"{c}_means"][k]) for c in "abc"]
-                       + [_cell(x, "d") for x in cv.required_means[k].values]
-                       + [_cell(x, "d") for x in cv.required_stds[k].values])
-    v = float(speed) if speed is not None else float(
-        ds.speed[int(np.argmax(peaks.mean("profile").values))])
+            w.writerow(
+                [float(v)]
+                + [_cell(cv[f"{c}_means"][k]) for c in "abc"]
+                + [_cell(x, "d") for x in cv.required_means[k].values]
+                + [_cell(x, "d") for x in cv.required_stds[k].values]
+            )
+    v = float(speed) if speed is not None else float(ds.speed[int(np.argmax(peaks.mean("profile").values))])
     vv = float(ds.speed.sel(speed=v, method="nearest"))
     unit = "mm" if quantity == "deflection" else "m/s²"
     scale = 1e3 if quantity == "deflection" else 1.0
     x = peaks.sel(speed=vv).values * scale
     sizes = sorted({s for s in (20, 100, x.size) if s <= x.size})
-    plot_bootstrap_histograms(x, sizes, out / f"bootstrap_histograms_{quantity}", resamples, seed,
-                              unit, f"peak {quantity} at v = {vv:g} m/s")
-    plot_convergence(bs.sel(speed=vv) * scale,
-                     convergence(bs.sel(speed=[vv]) * scale).isel(speed=0),
-                     out / f"bootstrap_convergence_{quantity}", unit,
-                     f"peak {quantity} at v = {vv:g} m/s")
+    plot_bootstrap_histograms(
+        x,
+        sizes,
+        out / f"bootstrap_histograms_{quantity}",
+        resamples,
+        seed,
+        unit,
+        f"peak {quantity} at v = {vv:g} m/s",
+    )
+    plot_convergence(
+        bs.sel(speed=vv) * scale,
+        convergence(bs.sel(speed=[vv]) * scale).isel(speed=0),
+        out / f"bootstrap_convergence_{quantity}",
+        unit,
+        f"peak {quantity} at v = {vv:g} m/s",
+    )
     req1 = float(cv.required_means.sel(speed=vv, slope_limit=0.01))
-    ci = (float(cv.confidence_means.sel(speed=vv).sel(size=int(req1), method="nearest"))
-          if math.isfinite(req1) else None)
-    return {**meta, "by_limit": by_limit, "speed": vv,
-            "fit": tuple(float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc"),
-            "required_1pct": int(req1) if math.isfinite(req1) else None, "confidence_1pct": ci}
+    ci = (
+        float(cv.confidence_means.sel(speed=vv).sel(size=int(req1), method="nearest"))
+        if math.isfinite(req1)
+        else None
+    )
+    return {
+        **meta,
+        "by_limit": by_limit,
+        "speed": vv,
+        "fit": tuple(float(cv[f"{k}_means"].sel(speed=vv)) for k in "abc"),
+        "required_1pct": int(req1) if math.isfinite(req1) else None,
+        "confidence_1pct": ci,
+    }
 
 
-def fit_report(ds: xr.Dataset, out: Path, significance: float = 0.05,
-               speeds: list[float] | None = None) -> dict:
+def fit_report(
+    ds: xr.Dataset, out: Path, significance: float = 0.05, speeds: list[float] | None = None
+) -> dict:
     """Normal, log-normal and GEV fits of a run's peaks per speed (paper §3.4), to ``out``.
 
     Writes ``fits.json`` (acceptance rate and mean p-value per peak and distribution,

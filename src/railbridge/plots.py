@@ -19,8 +19,16 @@ from matplotlib.collections import LineCollection
 
 from .statistics import response_statistics
 
-__all__ = ["style", "plot_spectra", "plot_profiles", "plot_amplification", "plot_bootstrap_histograms",
-           "plot_convergence", "plot_fit_histograms", "save"]
+__all__ = [
+    "style",
+    "plot_spectra",
+    "plot_profiles",
+    "plot_amplification",
+    "plot_bootstrap_histograms",
+    "plot_convergence",
+    "plot_fit_histograms",
+    "save",
+]
 
 
 @contextmanager
@@ -47,33 +55,46 @@ def plot_spectra(ds: xr.Dataset, path: str | Path, max_samples: int = 150) -> li
     v = ds.speed.values
     with style():
         fig, axes = plt.subplots(2, 1, sharex=True)
-        for ax, q, scale, label in ((axes[0], "deflection", 1e3, "peak deflection [mm]"),
-                                    (axes[1], "acceleration", 1.0, "peak acceleration [m/s²]")):
+        for ax, q, scale, label in (
+            (axes[0], "deflection", 1e3, "peak deflection [mm]"),
+            (axes[1], "acceleration", 1.0, "peak acceleration [m/s²]"),
+        ):
             peaks = ds[f"peak_{q}"].values * scale
             n = min(peaks.shape[1], max_samples)
             if n:
                 # One collection instead of n lines: drawing and PDF writing stay fast.
-                segs = np.stack([np.broadcast_to(v[:, None], peaks[:, :n].shape), peaks[:, :n]],
-                                axis=-1).transpose(1, 0, 2)
-                ax.add_collection(LineCollection(segs, colors="0.75", linewidths=0.4, alpha=0.5,
-                                                 zorder=1, rasterized=True))
+                segs = np.stack(
+                    [np.broadcast_to(v[:, None], peaks[:, :n].shape), peaks[:, :n]], axis=-1
+                ).transpose(1, 0, 2)
+                ax.add_collection(
+                    LineCollection(segs, colors="0.75", linewidths=0.4, alpha=0.5, zorder=1, rasterized=True)
+                )
                 ax.plot([], [], color="0.75", lw=0.8, label=f"samples ({n} shown)")
                 m, s = stats[f"mean_{q}"].values * scale, stats[f"std_{q}"].values * scale
                 ax.plot(v, m, "o-", ms=2.5, color="C1", label="mean μ", zorder=3)
                 ax.plot(v, m + s, "--", color="C1", lw=1.0, label="μ ± σ", zorder=3)
                 ax.plot(v, m - s, "--", color="C1", lw=1.0, zorder=3)
-                ax.plot(v, stats[f"q95_{q}"].values * scale, "-.", color="C0",
-                        label="95 % quantile", zorder=3)
-            ax.plot(v, ds[f"reference_peak_{q}"].values * scale, "k-", lw=1.6,
-                    label="reference (perfect rails)", zorder=4)
+                ax.plot(
+                    v, stats[f"q95_{q}"].values * scale, "-.", color="C0", label="95 % quantile", zorder=3
+                )
+            ax.plot(
+                v,
+                ds[f"reference_peak_{q}"].values * scale,
+                "k-",
+                lw=1.6,
+                label="reference (perfect rails)",
+                zorder=4,
+            )
             ax.set_ylabel(label)
             ax.set_ylim(bottom=0)
         axes[0].legend(loc="upper left", ncol=2)
         axes[1].set_xlabel("train speed v [m/s]")
         a = ds.attrs
-        axes[0].set_title(f"L = {a.get('span', 0):g} m, M = {a.get('mass', 0):.3g} kg, "
-                          f"f1 = {a.get('frequency', 0):g} Hz, ζ = {100 * a.get('damping', 0):g} %, "
-                          f"{ds.sizes['profile']} profiles")
+        axes[0].set_title(
+            f"L = {a.get('span', 0):g} m, M = {a.get('mass', 0):.3g} kg, "
+            f"f1 = {a.get('frequency', 0):g} Hz, ζ = {100 * a.get('damping', 0):g} %, "
+            f"{ds.sizes['profile']} profiles"
+        )
         return save(fig, path)
 
 
@@ -99,8 +120,10 @@ def plot_amplification(ds: xr.Dataset, path: str | Path) -> list[Path]:
     ec2 = chi_ec(float(ds.attrs["span"]), float(ds.attrs["frequency"]), v, careful_maintenance=True)
     with style():
         fig, axes = plt.subplots(2, 1, sharex=True)
-        for ax, q, label in ((axes[0], "deflection", "χ deflection [-]"),
-                             (axes[1], "acceleration", "χ acceleration [-]")):
+        for ax, q, label in (
+            (axes[0], "deflection", "χ deflection [-]"),
+            (axes[1], "acceleration", "χ acceleration [-]"),
+        ):
             m, s = ds[f"mean_amplification_{q}"].values, ds[f"std_amplification_{q}"].values
             n = ds.sizes["profile"]
             ax.plot(v, m, "o-", ms=2.5, color="C1", label="mean χ" if n > 1 else "χ (one profile)")
@@ -110,8 +133,7 @@ def plot_amplification(ds: xr.Dataset, path: str | Path) -> list[Path]:
                 ax.fill_between(v, m - s, m + s, color="C1", alpha=0.2, lw=0, label="mean ± std")
             if f"chi_sls_{q}" in ds and np.isfinite(ds[f"chi_sls_{q}"].values).any():
                 pf = ds[f"chi_sls_{q}"].attrs.get("pf", 1e-3)
-                ax.plot(v, ds[f"chi_sls_{q}"].values, "-", color="C0",
-                        label=f"χ_SLS (p_f = {pf:g})")
+                ax.plot(v, ds[f"chi_sls_{q}"].values, "-", color="C0", label=f"χ_SLS (p_f = {pf:g})")
             elif f"chi_sls_{q}" in ds:
                 ax.plot([], [], " ", label=f"χ_SLS not estimable ({n} profile{'s' * (n != 1)})")
             ax.plot(v, ec, "k--", lw=1.2, label="χ_EC = 1 + φ")
@@ -124,9 +146,15 @@ def plot_amplification(ds: xr.Dataset, path: str | Path) -> list[Path]:
         return save(fig, path)
 
 
-def plot_bootstrap_histograms(samples: np.ndarray, sizes: list[int], path: str | Path,
-                              resamples: int = 5000, seed: int = 0, unit: str = "m/s²",
-                              title: str = "") -> list[Path]:
+def plot_bootstrap_histograms(
+    samples: np.ndarray,
+    sizes: list[int],
+    path: str | Path,
+    resamples: int = 5000,
+    seed: int = 0,
+    unit: str = "m/s²",
+    title: str = "",
+) -> list[Path]:
     """Histograms of resampled means with fitted Gaussian densities (paper Fig. 6)."""
     from scipy import stats
 
@@ -148,8 +176,9 @@ def plot_bootstrap_histograms(samples: np.ndarray, sizes: list[int], path: str |
         return save(fig, path)
 
 
-def plot_convergence(bs: xr.Dataset, cv: xr.Dataset, path: str | Path, unit: str = "m/s²",
-                     title: str = "") -> list[Path]:
+def plot_convergence(
+    bs: xr.Dataset, cv: xr.Dataset, path: str | Path, unit: str = "m/s²", title: str = ""
+) -> list[Path]:
     """Mean of resampled means +- std, fitted sigma_f and relative slope (paper Fig. 7)."""
     from .statistics import relative_slope
 
@@ -163,8 +192,7 @@ def plot_convergence(bs: xr.Dataset, cv: xr.Dataset, path: str | Path, unit: str
         axes[0].set_ylabel(f"μ [{unit}]")
         axes[0].legend(loc="upper right")
         axes[1].plot(n, s, "o", ms=3, color="C0", label="σ_Nl (bootstrap)")
-        axes[1].plot(n, a * n**b + c, "-", color="C1",
-                     label=f"σ_f = {a:.3g} N^{b:.3f} + {c:.2g}")
+        axes[1].plot(n, a * n**b + c, "-", color="C1", label=f"σ_f = {a:.3g} N^{b:.3f} + {c:.2g}")
         axes[1].set_ylabel(f"σ_Nl [{unit}]")
         axes[1].legend(loc="upper right")
         sr = relative_slope(n, b)
@@ -172,8 +200,13 @@ def plot_convergence(bs: xr.Dataset, cv: xr.Dataset, path: str | Path, unit: str
         for lim in cv["slope_limit"].values:
             axes[2].axhline(100 * lim, color="0.6", lw=0.6, ls="--")
             req = int(cv["required_means"].sel(slope_limit=lim))
-            axes[2].annotate(f"{100 * lim:g} %: N = {req}", (req, 100 * lim), fontsize=7,
-                             xytext=(3, 3), textcoords="offset points")
+            axes[2].annotate(
+                f"{100 * lim:g} %: N = {req}",
+                (req, 100 * lim),
+                fontsize=7,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
         axes[2].set_ylabel("relative slope s_r [%]")
         axes[2].set_xlabel("resample size N_l")
         if title:
@@ -181,8 +214,9 @@ def plot_convergence(bs: xr.Dataset, cv: xr.Dataset, path: str | Path, unit: str
         return save(fig, path)
 
 
-def plot_fit_histograms(ds: xr.Dataset, fits: dict, speeds: list[float], path: str | Path,
-                        quantity: str = "acceleration") -> list[Path]:
+def plot_fit_histograms(
+    ds: xr.Dataset, fits: dict, speeds: list[float], path: str | Path, quantity: str = "acceleration"
+) -> list[Path]:
     """Histograms of the peaks with fitted normal, log-normal and GEV densities (paper Fig. 11)."""
     from .statistics import DISTRIBUTIONS
 
@@ -225,10 +259,18 @@ def _heat(ax, spans, fvals, z, label, fig, cmap="viridis"):
         f = fvals[i]
         df = (f[1] - f[0]) if nf > 1 else 1.0
         for j in range(nf):
-            ax.add_patch(matplotlib.patches.Rectangle((L - dl / 2, f[j] - df / 2), dl, df,
-                                                      color=cm(norm(z[i, j]))))
-            ax.text(L, f[j], f"{z[i, j]:.2f}", ha="center", va="center", fontsize=6,
-                    color="white" if norm(z[i, j]) < 0.6 else "black")
+            ax.add_patch(
+                matplotlib.patches.Rectangle((L - dl / 2, f[j] - df / 2), dl, df, color=cm(norm(z[i, j])))
+            )
+            ax.text(
+                L,
+                f[j],
+                f"{z[i, j]:.2f}",
+                ha="center",
+                va="center",
+                fontsize=6,
+                color="white" if norm(z[i, j]) < 0.6 else "black",
+            )
     ax.set_xlim(spans.min() - dl / 2, spans.max() + dl / 2)
     ax.set_ylim(np.nanmin(fvals) - 1, np.nanmax(fvals) + 1)
     ax.set_xlabel("span L [m]")
@@ -281,14 +323,21 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
         ax.legend()
         written += save(fig, outdir / "fig15_chi_sls_acceleration_speed_limits")
         # Figs. 17 and 18: chi_SLS vs chi_EC
-        ec = np.array([[float(chi_ec(float(L), float(f), vmax)) for f in fvals[i]]
-                       for i, L in enumerate(spans)])
+        ec = np.array(
+            [[float(chi_ec(float(L), float(f), vmax)) for f in fvals[i]] for i, L in enumerate(spans)]
+        )
         fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.2))
         for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
             z = ds[f"chi_sls_{q}"].max(("speed",)).values  # (span, f, mass, damping, quality)
             x = np.broadcast_to(ec[:, :, None, None, None], z.shape)
-            sc = ax.scatter(x.ravel(), z.ravel(), s=8, alpha=0.7, c=np.broadcast_to(
-                spans[:, None, None, None, None], z.shape).ravel(), cmap="viridis")
+            sc = ax.scatter(
+                x.ravel(),
+                z.ravel(),
+                s=8,
+                alpha=0.7,
+                c=np.broadcast_to(spans[:, None, None, None, None], z.shape).ravel(),
+                cmap="viridis",
+            )
             fig.colorbar(sc, ax=ax, label="span L [m]")
             lo = np.nanmin([np.nanmin(x), np.nanmin(z)])
             hi = np.nanmax([np.nanmax(x), np.nanmax(z)])
@@ -297,8 +346,9 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
             ax.set_ylabel(f"χ_SLS, {q} [-]")
             ax.legend(loc="upper left")
         written += save(fig, outdir / "fig17_chi_sls_vs_chi_ec")
-        fig, axes = plt.subplots(1, ds.sizes["frequency"], figsize=(3.2 * ds.sizes["frequency"], 3.4),
-                                 squeeze=False, sharey=True)
+        fig, axes = plt.subplots(
+            1, ds.sizes["frequency"], figsize=(3.2 * ds.sizes["frequency"], 3.4), squeeze=False, sharey=True
+        )
         z = ds["chi_sls_acceleration"].max(("mass", "damping", "quality", "speed")).values
         zw = ds["chi_sls_deflection"].max(("mass", "damping", "quality", "speed")).values
         for j, ax in enumerate(axes[0]):
@@ -314,11 +364,16 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
         fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8), sharey=True)
         for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
             for k, lim in enumerate(ds.slope_limit.values):
-                req = np.maximum(ds[f"required_profiles_mean_{q}"].isel(slope_limit=k),
-                                 ds[f"required_profiles_std_{q}"].isel(slope_limit=k))
+                req = np.maximum(
+                    ds[f"required_profiles_mean_{q}"].isel(slope_limit=k),
+                    ds[f"required_profiles_std_{q}"].isel(slope_limit=k),
+                )
                 req = req.where(req >= 0)  # -1 not written, -2 not estimable: not numbers
-                ax.plot(ds.speed.values, req.max(("span", "frequency", "mass", "damping",
-                                                  "quality")).values, label=f"s_r < {100 * lim:g} %")
+                ax.plot(
+                    ds.speed.values,
+                    req.max(("span", "frequency", "mass", "damping", "quality")).values,
+                    label=f"s_r < {100 * lim:g} %",
+                )
             ax.set_xlabel("train speed v [m/s]")
             ax.set_title(f"peak {q}")
         axes[0].set_ylabel("required profiles (max over systems)")
@@ -343,8 +398,9 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
             ax.set_xlabel("resample size N_l")
             ax.set_ylabel("95 % bound ±1.96 σ_Nl [% of mean]")
             L = float(ds.span[sel["span"]])
-            ax.set_title(f"L = {L:g} m, f index {sel['frequency']}, v = "
-                         f"{float(ds.speed[sel['speed']]):g} m/s")
+            ax.set_title(
+                f"L = {L:g} m, f index {sel['frequency']}, v = {float(ds.speed[sel['speed']]):g} m/s"
+            )
             ax.legend()
             written += save(fig, outdir / "fig10_confidence_bounds")
     return written

@@ -32,8 +32,15 @@ from .system import (
 )
 from .trains import Train
 
-__all__ = ["simulate", "time_history", "estimate_cost", "plausibility", "DEFAULT_POINTS",
-           "DEFAULT_APPROACH", "DEFAULT_FREE_VIBRATION"]
+__all__ = [
+    "simulate",
+    "time_history",
+    "estimate_cost",
+    "plausibility",
+    "DEFAULT_POINTS",
+    "DEFAULT_APPROACH",
+    "DEFAULT_FREE_VIBRATION",
+]
 
 #: Default number of equally spaced evaluation points, support to support (every L/60).
 DEFAULT_POINTS = DEFAULTS.points
@@ -147,8 +154,9 @@ def simulate(
     notes = plausibility(bridge, train, speeds)
     for note in notes:
         warnings.warn(note, RailbridgeWarning, stacklevel=2)
-    dts, numerics = time_steps(bridge, run_train, speeds, run_profiles, time_step, steps_per_period,
-                            integrator)
+    dts, numerics = time_steps(
+        bridge, run_train, speeds, run_profiles, time_step, steps_per_period, integrator
+    )
     notes += numerics
     x_min, x_max = track_range(bridge, run_train, approach, float(speeds.max() * dts.max()))
     h = _grid_step(run_profiles)
@@ -184,13 +192,22 @@ def simulate(
 KERNEL_RATE = 3.0e6
 
 
-def estimate_cost(bridge: Bridge, train: Train, speeds: Sequence[float], n_profiles: int, *,
-                  harmonics: int = 0, shortest_wavelength: float = 0.0,
-                  time_step: float | str = "auto", steps_per_period: int | None = None,
-                  integrator: str = DEFAULT_INTEGRATOR, model: str = "interaction",
-                  approach: float = DEFAULT_APPROACH,
-                  free_vibration: float = DEFAULT_FREE_VIBRATION,
-                  workers: int | None = None) -> dict:
+def estimate_cost(
+    bridge: Bridge,
+    train: Train,
+    speeds: Sequence[float],
+    n_profiles: int,
+    *,
+    harmonics: int = 0,
+    shortest_wavelength: float = 0.0,
+    time_step: float | str = "auto",
+    steps_per_period: int | None = None,
+    integrator: str = DEFAULT_INTEGRATOR,
+    model: str = "interaction",
+    approach: float = DEFAULT_APPROACH,
+    free_vibration: float = DEFAULT_FREE_VIBRATION,
+    workers: int | None = None,
+) -> dict:
     """Memory and time a :func:`simulate` call will need, known before it starts.
 
     Parameters
@@ -214,8 +231,14 @@ def estimate_cost(bridge: Bridge, train: Train, speeds: Sequence[float], n_profi
     run_train = train.as_moving_forces() if model == "moving-force" else train
     lam = shortest_wavelength if model != "moving-force" else 0.0
     cols = (n_profiles if model != "moving-force" else 0) + 1
-    dts = np.array([auto_time_step(bridge, run_train, v, lam, steps_per_period, integrator)
-                    if time_step == "auto" else float(time_step) for v in speeds])
+    dts = np.array(
+        [
+            auto_time_step(bridge, run_train, v, lam, steps_per_period, integrator)
+            if time_step == "auto"
+            else float(time_step)
+            for v in speeds
+        ]
+    )
     axles = run_train.axle_positions
     path = approach + float(axles[-1] - axles[0]) + bridge.span
     steps = float(np.sum(np.ceil((path / speeds + free_vibration) / dts)))
@@ -223,9 +246,13 @@ def estimate_cost(bridge: Bridge, train: Train, speeds: Sequence[float], n_profi
     grid = (x_max - x_min) / (lam / 64.0) if lam > 0 else (x_max - x_min) / 0.25
     memory = 8.0 * (2 * n_profiles * harmonics + 3 * grid * cols + 10 * speeds.size * cols)
     threads = max(1, min(workers or os.cpu_count() or 1, speeds.size))
-    return {"memory_bytes": memory, "profile_steps": steps * cols, "time_steps": steps,
-            # The kernel is memory-bound: two threads give about 1.5x one (threads^0.6).
-            "seconds": steps * cols / (KERNEL_RATE * threads**0.6)}
+    return {
+        "memory_bytes": memory,
+        "profile_steps": steps * cols,
+        "time_steps": steps,
+        # The kernel is memory-bound: two threads give about 1.5x one (threads^0.6).
+        "seconds": steps * cols / (KERNEL_RATE * threads**0.6),
+    }
 
 
 def available_memory() -> float:
@@ -254,22 +281,30 @@ def plausibility(bridge: Bridge, train: Train, speeds: Sequence[float]) -> list[
     notes = []
     v_max = float(np.max(speeds))
     if v_max > 111.2:  # 400 km/h: above every train in service
-        notes.append(f"speeds reach {v_max:g} m/s = {3.6 * v_max:.0f} km/h, faster than any "
-                     f"train in service: speeds are in m/s (were km/h meant?)")
+        notes.append(
+            f"speeds reach {v_max:g} m/s = {3.6 * v_max:.0f} km/h, faster than any "
+            f"train in service: speeds are in m/s (were km/h meant?)"
+        )
     per_length = bridge.mass / bridge.span
     if per_length < 2000.0:  # railway decks weigh 5-50 t/m
-        notes.append(f"bridge mass {bridge.mass:g} kg is only {per_length:.4g} kg/m over "
-                     f"{bridge.span:g} m: mass is the total mass [kg] (was the mass per length "
-                     f"meant? then mass = {bridge.mass * bridge.span:g})")
+        notes.append(
+            f"bridge mass {bridge.mass:g} kg is only {per_length:.4g} kg/m over "
+            f"{bridge.span:g} m: mass is the total mass [kg] (was the mass per length "
+            f"meant? then mass = {bridge.mass * bridge.span:g})"
+        )
     if bridge.damping > 0.10:
-        notes.append(f"damping ratio {bridge.damping:g} is {100 * bridge.damping:g} % of "
-                     f"critical: EN 1991-2 Table 6.6 gives 0.5-4 %; damping is a ratio "
-                     f"(0.01 = 1 %)")
+        notes.append(
+            f"damping ratio {bridge.damping:g} is {100 * bridge.damping:g} % of "
+            f"critical: EN 1991-2 Table 6.6 gives 0.5-4 %; damping is a ratio "
+            f"(0.01 = 1 %)"
+        )
     if 4.0 <= bridge.span <= 100.0:  # the range of EN 1991-2 Figure 6.10
         lo, hi = float(frequency_lower(bridge.span)), float(frequency_upper(bridge.span))
         if not lo <= bridge.frequency <= hi:
-            notes.append(f"first frequency {bridge.frequency:g} Hz is outside the EN 1991-2 "
-                         f"Figure 6.10 band {lo:.3g}-{hi:.3g} Hz for L = {bridge.span:g} m")
+            notes.append(
+                f"first frequency {bridge.frequency:g} Hz is outside the EN 1991-2 "
+                f"Figure 6.10 band {lo:.3g}-{hi:.3g} Hz for L = {bridge.span:g} m"
+            )
     return notes
 
 
@@ -277,9 +312,15 @@ class RailbridgeWarning(UserWarning):
     """A result that is still usable but deserves a second look (reason stored in the results)."""
 
 
-def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.ndarray,
-                   shortest_wavelength: float, integrator: str = DEFAULT_INTEGRATOR,
-                   auto: bool = True) -> list[str]:
+def check_numerics(
+    bridge: Bridge,
+    train: Train,
+    speeds: np.ndarray,
+    dts: np.ndarray,
+    shortest_wavelength: float,
+    integrator: str = DEFAULT_INTEGRATOR,
+    auto: bool = True,
+) -> list[str]:
     """Stop on a time step that cannot resolve the system; list warnings otherwise.
 
     Raises InputError when a step gives fewer than 4 steps per period of the
@@ -305,41 +346,61 @@ def check_numerics(bridge: Bridge, train: Train, speeds: np.ndarray, dts: np.nda
                 f"{dt:g} s gives {n:.2g} steps per period of the fastest "
                 f"vibration ({f_max:.4g} Hz) at v = {v:g} m/s ({name}); need at least 4 "
                 f"(time_step = 'auto' gives {1 / (STEPS_PER_PERIOD[integrator] * f_max):.3g} s)",
-                key="time_step")
+                key="time_step",
+            )
         if not auto and n < STEPS_PER_PERIOD[integrator] / 2:
             coarse.append((float(v), float(dt), n, f_max))
     if coarse:
         worst = min(coarse, key=lambda c: c[2])
-        notes.append(f"time step {worst[1]:g} s is only {worst[2]:.3g} steps per period of "
-                     f"{worst[3]:.4g} Hz (at {len(coarse)} speeds, {coarse[0][0]:g}-{coarse[-1][0]:g} "
-                     f"m/s; 'auto' uses {STEPS_PER_PERIOD[integrator]}): peak accelerations may be "
-                     f"off by more than 1 %")
+        notes.append(
+            f"time step {worst[1]:g} s is only {worst[2]:.3g} steps per period of "
+            f"{worst[3]:.4g} Hz (at {len(coarse)} speeds, {coarse[0][0]:g}-{coarse[-1][0]:g} "
+            f"m/s; 'auto' uses {STEPS_PER_PERIOD[integrator]}): peak accelerations may be "
+            f"off by more than 1 %"
+        )
     f_rail_max = float(speeds.max()) / shortest_wavelength if shortest_wavelength > 0 else 0.0
     if f_bridge < f_rail_max:
-        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz but the irregularity excites up "
-                     f"to {f_rail_max:.4g} Hz at {float(speeds.max()):g} m/s: consider more modes")
+        notes.append(
+            f"{bridge.modes} modes reach {f_bridge:.4g} Hz but the irregularity excites up "
+            f"to {f_rail_max:.4g} Hz at {float(speeds.max()):g} m/s: consider more modes"
+        )
     f_code = max(30.0, 1.5 * bridge.frequency, 9.0 * bridge.frequency)  # 30 Hz, 1.5 f1, f3
     if f_bridge < f_code * (1 - 1e-9):
-        notes.append(f"{bridge.modes} modes reach {f_bridge:.4g} Hz, below the {f_code:.4g} Hz "
-                     f"(the greatest of 30 Hz, 1.5 f1 and f3) that EN 1991-2 §6.4.6.3.3(3) asks "
-                     f"for accelerations: consider more modes")
+        notes.append(
+            f"{bridge.modes} modes reach {f_bridge:.4g} Hz, below the {f_code:.4g} Hz "
+            f"(the greatest of 30 Hz, 1.5 f1 and f3) that EN 1991-2 §6.4.6.3.3(3) asks "
+            f"for accelerations: consider more modes"
+        )
     for note in notes:
         _w.warn(f"{name}: {note}", RailbridgeWarning, stacklevel=3)
     return notes
 
 
-def time_steps(bridge: Bridge, train: Train, speeds, profiles: Profiles = None,
-               time_step: float | str = "auto", steps_per_period: int | None = None,
-               integrator: str = DEFAULT_INTEGRATOR, model: str = "interaction",
-               check: bool = True) -> tuple[np.ndarray, list]:
+def time_steps(
+    bridge: Bridge,
+    train: Train,
+    speeds,
+    profiles: Profiles = None,
+    time_step: float | str = "auto",
+    steps_per_period: int | None = None,
+    integrator: str = DEFAULT_INTEGRATOR,
+    model: str = "interaction",
+    check: bool = True,
+) -> tuple[np.ndarray, list]:
     """The time step per speed [s] and the numerical warnings (see :func:`check_numerics`;
     ``check=False`` skips the checks and returns no warnings)."""
     if model == "moving-force":
         train, profiles = train.as_moving_forces(), None
     speeds = np.asarray(speeds, float)
     lam = _shortest_wavelength(profiles)
-    dts = np.array([auto_time_step(bridge, train, v, lam, steps_per_period, integrator)
-                    if time_step == "auto" else float(time_step) for v in speeds])
+    dts = np.array(
+        [
+            auto_time_step(bridge, train, v, lam, steps_per_period, integrator)
+            if time_step == "auto"
+            else float(time_step)
+            for v in speeds
+        ]
+    )
     if not check:
         return dts, []
     return dts, check_numerics(bridge, train, speeds, dts, lam, integrator, time_step == "auto")
@@ -350,8 +411,7 @@ def _batches(profiles: Profiles, batch: int) -> list:
         return [profiles]
     out = []
     for s in range(0, max(profiles.n_profiles, 1), batch):
-        out.append(HarmonicProfiles(profiles.omega, profiles.amplitude,
-                                    profiles.phase[s:s + batch]))
+        out.append(HarmonicProfiles(profiles.omega, profiles.amplitude, profiles.phase[s : s + batch]))
     return out
 
 
@@ -363,26 +423,35 @@ def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) ->
     xw, xa = x_pts[gather("deflection_point")], x_pts[gather("acceleration_point")]
     tw, ta = gather("deflection_time"), gather("acceleration_time")
     if model == "moving-force" and n_prof:
-        pw, pa, xw, xa, tw, ta = (np.repeat(a[:, :1], n_prof + 1, axis=1)
-                                  for a in (pw, pa, xw, xa, tw, ta))
+        pw, pa, xw, xa, tw, ta = (np.repeat(a[:, :1], n_prof + 1, axis=1) for a in (pw, pa, xw, xa, tw, ta))
     prof = np.arange(n_prof)
     sl = slice(1, None)
     ds = xr.Dataset(
         {
-            "peak_deflection": (("speed", "profile"), pw[:, sl],
-                                {"units": "m", "long_name": "peak |deflection| over span and time"}),
-            "peak_acceleration": (("speed", "profile"), pa[:, sl],
-                                  {"units": "m/s^2",
-                                   "long_name": "peak |acceleration| over span and time"}),
+            "peak_deflection": (
+                ("speed", "profile"),
+                pw[:, sl],
+                {"units": "m", "long_name": "peak |deflection| over span and time"},
+            ),
+            "peak_acceleration": (
+                ("speed", "profile"),
+                pa[:, sl],
+                {"units": "m/s^2", "long_name": "peak |acceleration| over span and time"},
+            ),
             "peak_deflection_position": (("speed", "profile"), xw[:, sl], {"units": "m"}),
             "peak_deflection_time": (("speed", "profile"), tw[:, sl], {"units": "s"}),
             "peak_acceleration_position": (("speed", "profile"), xa[:, sl], {"units": "m"}),
             "peak_acceleration_time": (("speed", "profile"), ta[:, sl], {"units": "s"}),
-            "reference_peak_deflection": ("speed", pw[:, 0],
-                                          {"units": "m", "long_name": "peak |deflection|, perfect rails"}),
-            "reference_peak_acceleration": ("speed", pa[:, 0],
-                                            {"units": "m/s^2",
-                                             "long_name": "peak |acceleration|, perfect rails"}),
+            "reference_peak_deflection": (
+                "speed",
+                pw[:, 0],
+                {"units": "m", "long_name": "peak |deflection|, perfect rails"},
+            ),
+            "reference_peak_acceleration": (
+                "speed",
+                pa[:, 0],
+                {"units": "m/s^2", "long_name": "peak |acceleration|, perfect rails"},
+            ),
             "reference_peak_deflection_position": ("speed", xw[:, 0], {"units": "m"}),
             "reference_peak_acceleration_position": ("speed", xa[:, 0], {"units": "m"}),
             "time_step": ("speed", dts, {"units": "s"}),
@@ -393,20 +462,32 @@ def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) ->
         },
         attrs={
             "model": model,
-            "span": bridge.span, "mass": bridge.mass, "frequency": bridge.frequency,
-            "damping": bridge.damping, "modes": bridge.modes,
+            "span": bridge.span,
+            "mass": bridge.mass,
+            "frequency": bridge.frequency,
+            "damping": bridge.damping,
+            "modes": bridge.modes,
             "time_t0": "t = 0 when the first axle is 'approach' metres before the bridge",
         },
     )
     return ds
 
 
-def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles = None, *,
-                 points: Sequence[float] | None = None, model: str = "interaction",
-                 time_step: float | str = "auto", steps_per_period: int | None = None,
-                 approach: float = DEFAULT_APPROACH,
-                 free_vibration: float = DEFAULT_FREE_VIBRATION,
-                 backend: str = "numba", integrator: str = DEFAULT_INTEGRATOR) -> xr.Dataset:
+def time_history(
+    bridge: Bridge,
+    train: Train,
+    speed: float,
+    profiles: Profiles = None,
+    *,
+    points: Sequence[float] | None = None,
+    model: str = "interaction",
+    time_step: float | str = "auto",
+    steps_per_period: int | None = None,
+    approach: float = DEFAULT_APPROACH,
+    free_vibration: float = DEFAULT_FREE_VIBRATION,
+    backend: str = "numba",
+    integrator: str = DEFAULT_INTEGRATOR,
+) -> xr.Dataset:
     """Deflection and acceleration histories at chosen points for one speed.
 
     Returns a Dataset with ``deflection(time, x, profile)`` [m] and
@@ -416,12 +497,14 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
     run_train = train.as_moving_forces() if model == "moving-force" else train
     run_profiles = None if model == "moving-force" else profiles
     # Histories are for looking at a run as asked: the step is not second-guessed here.
-    dts, _ = time_steps(bridge, run_train, [speed], run_profiles, time_step, steps_per_period,
-                        integrator, check=False)
+    dts, _ = time_steps(
+        bridge, run_train, [speed], run_profiles, time_step, steps_per_period, integrator, check=False
+    )
     dt = float(dts[0])
     sys = build_system(bridge, run_train, speed, dt, approach, free_vibration, integrator)
-    ex: WheelInput = wheel_input(run_profiles, *track_range(bridge, run_train, approach, speed * dt),
-                                 _grid_step(run_profiles))
+    ex: WheelInput = wheel_input(
+        run_profiles, *track_range(bridge, run_train, approach, speed * dt), _grid_step(run_profiles)
+    )
     state0 = initial_state(sys, run_profiles, ex)
     x = np.linspace(0, bridge.span, 5)[1:-1] if points is None else np.asarray(points, float)
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
@@ -439,7 +522,11 @@ def time_history(bridge: Bridge, train: Train, speed: float, profiles: Profiles 
             "acceleration": (("time", "x", "profile"), a, {"units": "m/s^2"}),
             "q": (("time", "mode", "profile"), hist[:, 0], {"units": "m"}),
         },
-        coords={"time": ("time", sys.times, {"units": "s"}), "x": ("x", x, {"units": "m"}),
-                "mode": np.arange(1, bridge.modes + 1), "profile": prof},
+        coords={
+            "time": ("time", sys.times, {"units": "s"}),
+            "x": ("x", x, {"units": "m"}),
+            "mode": np.arange(1, bridge.modes + 1),
+            "profile": prof,
+        },
         attrs={"speed": speed, "time_step": dt, "approach": approach},
     )

@@ -57,7 +57,8 @@ MIN_BOOTSTRAP_PROFILES = 20
 REQUIRED_PROFILES_DEFINITION = (
     "largest required resample size Nl over speeds, over mean and std, and over peak "
     "deflection and peak acceleration, for relative slope s_r below each criterion "
-    "(paper §3.2)")
+    "(paper §3.2)"
+)
 
 
 def not_estimable_reason(peaks: xr.DataArray, minimum: int = 2) -> str | None:
@@ -75,8 +76,10 @@ def not_estimable_reason(peaks: xr.DataArray, minimum: int = 2) -> str | None:
     if not np.isfinite(values).all():
         return "non-finite peaks"
     if np.all(np.ptp(values.reshape(-1, n), axis=1) == 0):
-        return ("no spread: every profile gives the same peak (moving forces, amplitude 0 or "
-                "no irregularity reaches the bridge)")
+        return (
+            "no spread: every profile gives the same peak (moving forces, amplitude 0 or "
+            "no irregularity reaches the bridge)"
+        )
     return None
 
 
@@ -167,8 +170,13 @@ def default_sizes(n0: int, count: int = 40) -> np.ndarray:
     return out[(out >= 2) & (out <= n0)]
 
 
-def bootstrap(samples: xr.DataArray, sizes: Sequence[int] | None = None, resamples: int = 5000,
-              seed: int | np.random.SeedSequence = 0, dim: str = "profile") -> xr.Dataset:
+def bootstrap(
+    samples: xr.DataArray,
+    sizes: Sequence[int] | None = None,
+    resamples: int = 5000,
+    seed: int | np.random.SeedSequence = 0,
+    dim: str = "profile",
+) -> xr.Dataset:
     """Modified bootstrap of the sample mean and standard deviation.
 
     For each resample size Nl, K resamples of Nl values are drawn with
@@ -207,17 +215,18 @@ def bootstrap(samples: xr.DataArray, sizes: Sequence[int] | None = None, resampl
     root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     res = np.empty((4, sizes.size, flat.shape[1]))
     for k, nl in enumerate(sizes):
-        rng = np.random.default_rng(np.random.SeedSequence(root.entropy,
-                                                           spawn_key=(*root.spawn_key, int(nl))))
+        rng = np.random.default_rng(
+            np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, int(nl)))
+        )
         idx = rng.integers(0, n0, size=(resamples, int(nl)))
         if nl * 8 <= n0:  # few draws: gather directly, in blocks to bound memory
             m1 = np.empty((resamples, flat.shape[1]))
             m2 = np.empty_like(m1)
             blk = max(1, 2**24 // max(1, int(nl) * flat.shape[1]))
             for s0 in range(0, resamples, blk):
-                g = xc[idx[s0:s0 + blk]]  # (k, Nl, S)
-                m1[s0:s0 + blk] = g.mean(axis=1)
-                m2[s0:s0 + blk] = (g * g).mean(axis=1)
+                g = xc[idx[s0 : s0 + blk]]  # (k, Nl, S)
+                m1[s0 : s0 + blk] = g.mean(axis=1)
+                m2[s0 : s0 + blk] = (g * g).mean(axis=1)
         else:  # many draws: a resample is a count vector; one matrix product for all speeds
             rows = np.repeat(np.arange(resamples) * n0, int(nl))
             counts = np.bincount(rows + idx.ravel(), minlength=resamples * n0)
@@ -234,7 +243,9 @@ def bootstrap(samples: xr.DataArray, sizes: Sequence[int] | None = None, resampl
     names = ("mean_of_means", "std_of_means", "mean_of_stds", "std_of_stds")
     return xr.Dataset(
         {n: (("size", *other), res[i].reshape(shape), {"units": units}) for i, n in enumerate(names)},
-        coords=coords, attrs={"resamples": resamples, "n0": n0})
+        coords=coords,
+        attrs={"resamples": resamples, "n0": n0},
+    )
 
 
 def _power_law(n, a, b, c):
@@ -256,8 +267,7 @@ def fit_convergence(sizes: np.ndarray, sigma: np.ndarray) -> tuple[float, float,
         return nan
     s0 = float(sigma[ok][0] * math.sqrt(sizes[ok][0]))
     try:
-        popt, _ = scipy.optimize.curve_fit(_power_law, sizes[ok], sigma[ok], p0=(s0, -0.5, 0.0),
-                                           maxfev=20000)
+        popt, _ = scipy.optimize.curve_fit(_power_law, sizes[ok], sigma[ok], p0=(s0, -0.5, 0.0), maxfev=20000)
     except RuntimeError:
         return nan
     if not np.all(np.isfinite(popt)):
@@ -309,7 +319,8 @@ def convergence(bs: xr.Dataset, limits: Sequence[float] = SLOPE_LIMITS) -> xr.Da
         out[f"required_{stat}"] = ((*other, "slope_limit"), req.reshape((*shape, len(limits))))
         mean = bs[ref]
         out[f"confidence_{stat}"] = (100 * 1.96 * da / mean).assign_attrs(
-            units="%", long_name="95 % half-width 1.96 sigma_Nl in % of the mean")
+            units="%", long_name="95 % half-width 1.96 sigma_Nl in % of the mean"
+        )
     coords = {d: bs[d] for d in bs.coords if d != "size"}
     coords["slope_limit"] = ("slope_limit", np.asarray(limits, float))
     coords["size"] = bs["size"]
@@ -367,11 +378,13 @@ def _gev_nll(theta: np.ndarray, z: np.ndarray) -> tuple[float, np.ndarray]:
     f = n * log_scale - (1.0 / c - 1.0) * log_arg.sum() + t.sum()
     t_inv = t * inv
     y_inv = y * inv
-    grad = np.array([
-        (-(1.0 - c) * inv.sum() + t_inv.sum()) / scale,
-        n - (1.0 - c) * y_inv.sum() + (t_inv * y).sum(),
-        log_arg.sum() / c**2 + (1.0 / c - 1.0) * y_inv.sum() - (t_inv * y / c + t * log_arg / c**2).sum(),
-    ])
+    grad = np.array(
+        [
+            (-(1.0 - c) * inv.sum() + t_inv.sum()) / scale,
+            n - (1.0 - c) * y_inv.sum() + (t_inv * y).sum(),
+            log_arg.sum() / c**2 + (1.0 / c - 1.0) * y_inv.sum() - (t_inv * y / c + t * log_arg / c**2).sum(),
+        ]
+    )
     return float(f), grad
 
 
@@ -452,15 +465,17 @@ def fit_gev(x: np.ndarray) -> tuple[float, float, float]:
     if theta is None:  # no positive-definite Hessian on the way: quasi-Newton instead
         theta0 = _gev_lmoments(z)
         with np.errstate(all="ignore"):
-            res = scipy.optimize.minimize(_gev_nll, theta0, args=(z,), jac=True, method="BFGS",
-                                          options={"gtol": 1e-9})
+            res = scipy.optimize.minimize(
+                _gev_nll, theta0, args=(z,), jac=True, method="BFGS", options={"gtol": 1e-9}
+            )
         theta = res.x if math.isfinite(res.fun) and res.fun <= _gev_nll(theta0, z)[0] else theta0
     loc, log_scale, c = (float(t) for t in theta)
     return c, mean + sd * loc, sd * math.exp(log_scale)
 
 
-def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
-                      distributions: Sequence[str] = ("normal", "lognormal", "gev")) -> xr.Dataset:
+def fit_distributions(
+    peaks: xr.DataArray, alpha: float = 0.05, distributions: Sequence[str] = ("normal", "lognormal", "gev")
+) -> xr.Dataset:
     """Fit each distribution to the peaks at every speed and test it.
 
     Returns ``params(distribution, speed, param)``, ``statistic``, ``p_value`` and
@@ -479,7 +494,7 @@ def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
             if xs.size < 8 or np.ptp(xs) == 0:
                 continue
             pr = fit_gev(xs) if name == "gev" else dist.fit(xs, **fixed)
-            params[i, s, :len(pr)] = pr
+            params[i, s, : len(pr)] = pr
             stat[i, s], pval[i, s] = chi_square_test(xs, dist, pr, len(pr) - len(fixed))
     accepted = pval >= alpha
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
@@ -495,11 +510,17 @@ def fit_distributions(peaks: xr.DataArray, alpha: float = 0.05,
             "acceptance_rate": ("distribution", rate),
             "mean_p_value": ("distribution", mean_p),
         },
-        coords={"distribution": list(distributions), "speed": peaks["speed"].values,
-                "param": ["p0", "p1", "p2"]},
-        attrs={"alpha": alpha, "bins": f"equiprobable, ceil(2 N^0.4) = {n_bins(x.shape[1])}",
-               "params": "scipy.stats order: norm (loc, scale), lognorm (s, loc=0, scale), "
-                         "genextreme (c, loc, scale)"},
+        coords={
+            "distribution": list(distributions),
+            "speed": peaks["speed"].values,
+            "param": ["p0", "p1", "p2"],
+        },
+        attrs={
+            "alpha": alpha,
+            "bins": f"equiprobable, ceil(2 N^0.4) = {n_bins(x.shape[1])}",
+            "params": "scipy.stats order: norm (loc, scale), lognorm (s, loc=0, scale), "
+            "genextreme (c, loc, scale)",
+        },
     )
     return ds
 
@@ -527,24 +548,43 @@ def chi_sls_lognormal(mean: np.ndarray, std: np.ndarray, pf: float = 1e-3) -> np
 
 def design_values(stats: xr.Dataset, pf: float = 1e-3) -> xr.Dataset:
     """chi_SLS per speed: deflection from the normal model, acceleration from the log-normal."""
-    return xr.Dataset({
-        "chi_sls_deflection": (stats["mean_amplification_deflection"].dims,
-                               chi_sls_normal(stats["mean_amplification_deflection"].values,
-                                              stats["std_amplification_deflection"].values, pf),
-                               {"units": "1", "pf": pf, "model": "normal"}),
-        "chi_sls_acceleration": (stats["mean_amplification_acceleration"].dims,
-                                 chi_sls_lognormal(stats["mean_amplification_acceleration"].values,
-                                                   stats["std_amplification_acceleration"].values, pf),
-                                 {"units": "1", "pf": pf, "model": "lognormal"}),
-    }, coords={"speed": stats["speed"]})
+    return xr.Dataset(
+        {
+            "chi_sls_deflection": (
+                stats["mean_amplification_deflection"].dims,
+                chi_sls_normal(
+                    stats["mean_amplification_deflection"].values,
+                    stats["std_amplification_deflection"].values,
+                    pf,
+                ),
+                {"units": "1", "pf": pf, "model": "normal"},
+            ),
+            "chi_sls_acceleration": (
+                stats["mean_amplification_acceleration"].dims,
+                chi_sls_lognormal(
+                    stats["mean_amplification_acceleration"].values,
+                    stats["std_amplification_acceleration"].values,
+                    pf,
+                ),
+                {"units": "1", "pf": pf, "model": "lognormal"},
+            ),
+        },
+        coords={"speed": stats["speed"]},
+    )
 
 
 # --------------------------------------------------------------------------------------
 # Everything a run reports
 
 
-def analyse(ds: xr.Dataset, pf: float = 1e-3, resamples: int = 5000, seed: int = 0,
-            limits: Sequence[float] = SLOPE_LIMITS, with_bootstrap: bool = True) -> xr.Dataset:
+def analyse(
+    ds: xr.Dataset,
+    pf: float = 1e-3,
+    resamples: int = 5000,
+    seed: int = 0,
+    limits: Sequence[float] = SLOPE_LIMITS,
+    with_bootstrap: bool = True,
+) -> xr.Dataset:
     """Statistics, amplification factors, design values and bootstrap sample sizes.
 
     Returns one Dataset (dimension ``speed``, and ``slope_limit`` for the
@@ -556,8 +596,12 @@ def analyse(ds: xr.Dataset, pf: float = 1e-3, resamples: int = 5000, seed: int =
         for q, _ in QUANTITIES:
             peaks = ds[f"peak_{q}"]
             reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
-            attrs = {"units": "count", "definition": "smallest even Nl with s_r below the "
-                     "slope limit (paper §3.2)", "resamples": resamples, "seed": seed}
+            attrs = {
+                "units": "count",
+                "definition": "smallest even Nl with s_r below the slope limit (paper §3.2)",
+                "resamples": resamples,
+                "seed": seed,
+            }
             if reason is None:
                 cv = convergence(bootstrap(peaks, resamples=resamples, seed=seed), limits)
                 out[f"required_profiles_mean_{q}"] = cv["required_means"].assign_attrs(attrs)
@@ -565,9 +609,11 @@ def analyse(ds: xr.Dataset, pf: float = 1e-3, resamples: int = 5000, seed: int =
                 continue
             for stat in ("mean", "std"):
                 out[f"required_profiles_{stat}_{q}"] = xr.DataArray(
-                    np.full((peaks.sizes["speed"], len(limits)), np.nan), dims=("speed", "slope_limit"),
+                    np.full((peaks.sizes["speed"], len(limits)), np.nan),
+                    dims=("speed", "slope_limit"),
                     coords={"speed": peaks["speed"], "slope_limit": np.asarray(limits, float)},
-                    attrs={**attrs, "not_estimable": reason})
+                    attrs={**attrs, "not_estimable": reason},
+                )
     return out
 
 
@@ -593,13 +639,19 @@ def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -
         k = int(np.nanargmax(vals))
         return float(vals[k]), float(speeds[k])
 
-    out: dict = {"profiles": int(ds.sizes["profile"]), "speeds": [float(speeds.min()),
-                                                                   float(speeds.max())]}
-    for key in ("mean_amplification_deflection", "mean_amplification_acceleration",
-                "std_amplification_deflection", "std_amplification_acceleration",
-                "chi_sls_deflection", "chi_sls_acceleration",
-                "mean_deflection", "mean_acceleration",
-                "reference_deflection", "reference_acceleration"):
+    out: dict = {"profiles": int(ds.sizes["profile"]), "speeds": [float(speeds.min()), float(speeds.max())]}
+    for key in (
+        "mean_amplification_deflection",
+        "mean_amplification_acceleration",
+        "std_amplification_deflection",
+        "std_amplification_acceleration",
+        "chi_sls_deflection",
+        "chi_sls_acceleration",
+        "mean_deflection",
+        "mean_acceleration",
+        "reference_deflection",
+        "reference_acceleration",
+    ):
         if key in ds:
             value, speed = at_max(key)
             name = key if key.startswith("chi_sls") else f"max_{key}"
@@ -634,15 +686,16 @@ def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -
                     by_stat.setdefault(f"{stat}_{q}", {})[label] = worst
                     values.append(worst)
                     if not math.isfinite(worst):
-                        reasons[f"required_profiles_by_statistic.{stat}_{q}.{label}"] = (
-                            ds[name].attrs.get("not_estimable", "the convergence fit is not "
-                                               "determined"))
+                        reasons[f"required_profiles_by_statistic.{stat}_{q}.{label}"] = ds[name].attrs.get(
+                            "not_estimable", "the convergence fit is not determined"
+                        )
         finite = [v for v in values if math.isfinite(v)]
         req[label] = max(finite) if finite and len(finite) == len(values) else math.nan
         if not math.isfinite(req[label]):
             reasons[f"required_profiles.{label}"] = next(
                 (r for key, r in reasons.items() if key.endswith(f".{label}")),
-                "the convergence fit is not determined")
+                "the convergence fit is not determined",
+            )
     out["required_profiles"] = req
     out["required_profiles_definition"] = REQUIRED_PROFILES_DEFINITION
     out["required_profiles_by_statistic"] = by_stat
@@ -655,13 +708,15 @@ def summary(ds: xr.Dataset, pf: float = 1e-3, acceleration_limit: float = 3.5) -
             out["peak_acceleration_limit_exceeded"] = bool(over.size)
             out["limit_exceeded_speeds"] = [float(v) for v in over]
         else:
-            why = reasons.get("chi_sls_acceleration", "chi_SLS of acceleration is not estimable "
-                              "at some speed")
+            why = reasons.get(
+                "chi_sls_acceleration", "chi_SLS of acceleration is not estimable at some speed"
+            )
             out["design_acceleration_max"] = math.nan
             out["peak_acceleration_limit_exceeded"] = None
             reasons["design_acceleration_max"] = reasons["peak_acceleration_limit_exceeded"] = why
-    out["max_peak_acceleration_any_profile"] = (float(ds["peak_acceleration"].max())
-                                                 if ds.sizes["profile"] else math.nan)
+    out["max_peak_acceleration_any_profile"] = (
+        float(ds["peak_acceleration"].max()) if ds.sizes["profile"] else math.nan
+    )
     out["pf"] = pf
     out = json_ready(out, reasons)
     out["not_estimable"] = reasons
@@ -682,19 +737,33 @@ def range_notes(ds: xr.Dataset) -> list[str]:
         name = f"mean_{q}" if f"mean_{q}" in ds and ds.sizes["profile"] else f"reference_peak_{q}"
         vals = ds[name].values
         if np.isfinite(vals).any() and speeds[int(np.nanargmax(vals))] == speeds.max():
-            notes.append(f"the largest peak {q} is at the last speed, {speeds.max():g} m/s: it may "
-                         f"grow above the speed range (extend the speeds)")
+            notes.append(
+                f"the largest peak {q} is at the last speed, {speeds.max():g} m/s: it may "
+                f"grow above the speed range (extend the speeds)"
+            )
     return notes
 
 
 def statistics_table(ds: xr.Dataset) -> list[dict]:
     """One row per speed for ``statistics.csv``."""
-    cols = ["reference_deflection", "mean_deflection", "std_deflection", "q95_deflection",
-            "mean_amplification_deflection", "std_amplification_deflection",
-            "q95_amplification_deflection", "chi_sls_deflection",
-            "reference_acceleration", "mean_acceleration", "std_acceleration", "q95_acceleration",
-            "mean_amplification_acceleration", "std_amplification_acceleration",
-            "q95_amplification_acceleration", "chi_sls_acceleration"]
+    cols = [
+        "reference_deflection",
+        "mean_deflection",
+        "std_deflection",
+        "q95_deflection",
+        "mean_amplification_deflection",
+        "std_amplification_deflection",
+        "q95_amplification_deflection",
+        "chi_sls_deflection",
+        "reference_acceleration",
+        "mean_acceleration",
+        "std_acceleration",
+        "q95_acceleration",
+        "mean_amplification_acceleration",
+        "std_amplification_acceleration",
+        "q95_amplification_acceleration",
+        "chi_sls_acceleration",
+    ]
     rows = []
     for k, v in enumerate(ds["speed"].values):
         row = {"speed": float(v)}

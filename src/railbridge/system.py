@@ -129,8 +129,14 @@ def vehicle_frequency_max(train: Train) -> float:
 EXACT_MODAL_BAND = "fN"
 
 
-def resolved_frequency(bridge: Bridge, train: Train, speed: float, shortest_wavelength: float,
-                       integrator: str = "newmark", band: str | None = None) -> float:
+def resolved_frequency(
+    bridge: Bridge,
+    train: Train,
+    speed: float,
+    shortest_wavelength: float,
+    integrator: str = "newmark",
+    band: str | None = None,
+) -> float:
     """The fastest vibration the time step must resolve [Hz].
 
     ``newmark``: the largest of the highest bridge mode ``N^2 f1``, the highest vehicle
@@ -148,14 +154,23 @@ def resolved_frequency(bridge: Bridge, train: Train, speed: float, shortest_wave
         f_bridge = float(f[-1])
     else:
         band = band or EXACT_MODAL_BAND
-        f_bridge = {"f1": f[0], "30Hz": min(f[-1], max(30.0, f[0])), "f3": f[min(2, f.size - 1)],
-                    "fN": f[-1]}[band]
+        f_bridge = {
+            "f1": f[0],
+            "30Hz": min(f[-1], max(30.0, f[0])),
+            "f3": f[min(2, f.size - 1)],
+            "fN": f[-1],
+        }[band]
     return float(max(f_bridge, f_vehicle, f_rail))
 
 
-def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_wavelength: float,
-                   steps_per_period: int | None = None,
-                   integrator: str = DEFAULT_INTEGRATOR) -> float:
+def auto_time_step(
+    bridge: Bridge,
+    train: Train,
+    speed: float,
+    shortest_wavelength: float,
+    steps_per_period: int | None = None,
+    integrator: str = DEFAULT_INTEGRATOR,
+) -> float:
     """The automatic time step ``dt = 1 / (n f_max)`` [s].
 
     ``n = steps_per_period`` (default :data:`STEPS_PER_PERIOD` of the integrator) and
@@ -163,12 +178,14 @@ def auto_time_step(bridge: Bridge, train: Train, speed: float, shortest_waveleng
     """
     if steps_per_period is None:
         steps_per_period = STEPS_PER_PERIOD[integrator]
-    return 1.0 / (steps_per_period
-                  * resolved_frequency(bridge, train, speed, shortest_wavelength, integrator))
+    return 1.0 / (
+        steps_per_period * resolved_frequency(bridge, train, speed, shortest_wavelength, integrator)
+    )
 
 
-def bridge_coefficients(sys: CoupledSystem, dt: float | None = None
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bridge_coefficients(
+    sys: CoupledSystem, dt: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-mode update ``q = P @ (q, q', q'')_n + beta q''_{n+1}``, ``q' = ... + gamma q''``.
 
     Returns ``(P, beta, gamma)`` with P of shape (N, 2, 3): row 0 is the
@@ -257,9 +274,15 @@ def divergence_limit(sys: CoupledSystem) -> float:
     return 0.1 * sys.span
 
 
-def build_system(bridge: Bridge, train: Train, speed: float, dt: float,
-                 approach: float = 0.0, free_vibration: float = 1.0,
-                 integrator: str = "newmark") -> CoupledSystem:
+def build_system(
+    bridge: Bridge,
+    train: Train,
+    speed: float,
+    dt: float,
+    approach: float = 0.0,
+    free_vibration: float = 1.0,
+    integrator: str = "newmark",
+) -> CoupledSystem:
     """Assemble the kernel arrays for one speed.
 
     The first axle starts ``approach`` metres before the bridge entry; the run
@@ -287,17 +310,32 @@ def build_system(bridge: Bridge, train: Train, speed: float, dt: float,
     for j, m in enumerate(mats):
         n = m.n_internal
         m00[j, :n, :n], c00[j, :n, :n], k00[j, :n, :n] = m.m00, m.c00, m.k00
-        k0w[ax_lo[j]:ax_hi[j], :n] = m.k0w.T
-        c0w[ax_lo[j]:ax_hi[j], :n] = m.c0w.T
+        k0w[ax_lo[j] : ax_hi[j], :n] = m.k0w.T
+        c0w[ax_lo[j] : ax_hi[j], :n] = m.c0w.T
     cat = np.concatenate
     return CoupledSystem(
-        span=bridge.span, speed=float(speed), dt=float(dt), n_steps=n_steps,
-        modal_mass=bridge.modal_mass, omega=bridge.angular_frequencies.astype(float),
-        zeta=bridge.damping, n_int=n_int, dof_off=dof_off, ax_lo=ax_lo, ax_hi=ax_hi,
-        m00=m00, c00=c00, k00=k00, x0=x0,
-        mw=cat([m.mww for m in mats]), kww=cat([m.kww for m in mats]),
-        cww=cat([m.cww for m in mats]), static_loads=cat([m.static_loads for m in mats]),
-        k0w=k0w, c0w=c0w, integrator=integrator,
+        span=bridge.span,
+        speed=float(speed),
+        dt=float(dt),
+        n_steps=n_steps,
+        modal_mass=bridge.modal_mass,
+        omega=bridge.angular_frequencies.astype(float),
+        zeta=bridge.damping,
+        n_int=n_int,
+        dof_off=dof_off,
+        ax_lo=ax_lo,
+        ax_hi=ax_hi,
+        m00=m00,
+        c00=c00,
+        k00=k00,
+        x0=x0,
+        mw=cat([m.mww for m in mats]),
+        kww=cat([m.kww for m in mats]),
+        cww=cat([m.cww for m in mats]),
+        static_loads=cat([m.static_loads for m in mats]),
+        k0w=k0w,
+        c0w=c0w,
+        integrator=integrator,
     )
 
 
@@ -326,8 +364,13 @@ class WheelInput:
         return (1 - w) * self.data[:, g, :] + w * self.data[:, g + 1, :]
 
 
-def wheel_input(profiles: HarmonicProfiles | TabulatedProfile | None, x_min: float, x_max: float,
-                h: float, reference: bool = True) -> WheelInput:
+def wheel_input(
+    profiles: HarmonicProfiles | TabulatedProfile | None,
+    x_min: float,
+    x_max: float,
+    h: float,
+    reference: bool = True,
+) -> WheelInput:
     """Sample profiles on a grid covering ``[x_min, x_max]`` [m] with spacing h [m].
 
     With ``reference=True`` column 0 is the perfect rail (all zeros) and the
@@ -348,8 +391,11 @@ def wheel_input(profiles: HarmonicProfiles | TabulatedProfile | None, x_min: flo
 
 def _vehicle_blocks(sys: CoupledSystem, j: int):
     n = int(sys.n_int[j])
-    return (slice(sys.n_modes + sys.dof_off[j], sys.n_modes + sys.dof_off[j] + n),
-            range(sys.ax_lo[j], sys.ax_hi[j]), n)
+    return (
+        slice(sys.n_modes + sys.dof_off[j], sys.n_modes + sys.dof_off[j] + n),
+        range(sys.ax_lo[j], sys.ax_hi[j]),
+        n,
+    )
 
 
 def activation_steps(sys: CoupledSystem) -> np.ndarray:
@@ -368,9 +414,13 @@ class InitialState(NamedTuple):
     start: np.ndarray  # (V,) last step each vehicle spends on the approach (closed form)
 
 
-def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProfile | None,
-                  excitation: WheelInput, reference: bool = True,
-                  skip_approach: bool = True) -> InitialState:
+def initial_state(
+    sys: CoupledSystem,
+    profiles: HarmonicProfiles | TabulatedProfile | None,
+    excitation: WheelInput,
+    reference: bool = True,
+    skip_approach: bool = True,
+) -> InitialState:
     """Start state ``(u, v, a, start_step)``; u, v, a have shape (n_dof, P).
 
     The bridge is at rest at t = 0 (no axle is on it yet). For harmonic profiles
@@ -396,8 +446,7 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
     col = slice(1, None) if reference else slice(None)
     v = sys.speed
     harmonic = isinstance(profiles, HarmonicProfiles) and profiles.n_profiles > 0
-    start = (activation_steps(sys) if harmonic and skip_approach
-             else np.zeros(sys.n_int.size, np.int64))
+    start = activation_steps(sys) if harmonic and skip_approach else np.zeros(sys.n_int.size, np.int64)
     if harmonic:
         ph = np.exp(1j * profiles.phase)  # (P, J), shared by every vehicle
     for j in range(sys.n_int.size):
@@ -415,7 +464,7 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
             rhs = np.einsum("jna,ja->jn", rhs, lag) * profiles.amplitude[:, None]
             e = np.linalg.solve(dyn, rhs[..., None])[..., 0]  # (J, n)
             uva = (ph @ np.hstack([e, 1j * w[:, None] * e, -(w**2)[:, None] * e])).real.T
-            u[rows, col], vel[rows, col], acc[rows, col] = uva[:n], uva[n:2 * n], uva[2 * n:]
+            u[rows, col], vel[rows, col], acc[rows, col] = uva[:n], uva[n : 2 * n], uva[2 * n :]
         else:
             r = excitation.at(x_ax)[0]  # (a, P)
             u[rows, :] = -np.linalg.solve(k, k0w @ r)
@@ -426,8 +475,9 @@ def initial_state(sys: CoupledSystem, profiles: HarmonicProfiles | TabulatedProf
     return InitialState(u, vel, acc, start)
 
 
-def assemble(sys: CoupledSystem, t: float, on: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def assemble(
+    sys: CoupledSystem, t: float, on: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dense ``M(t), C(t), K(t)`` of the coupled system (bridge modes first).
 
     ``on`` says which axles act on the bridge (default: those within ``[0, L]`` at t).
@@ -463,8 +513,7 @@ def assemble(sys: CoupledSystem, t: float, on: np.ndarray | None = None
     return mm, cc, kk
 
 
-def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray | None = None
-          ) -> np.ndarray:
+def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray | None = None) -> np.ndarray:
     """Right-hand side ``f(t)`` for every profile, shape (n_dof, P) (``on`` as in
     :func:`assemble`)."""
     N, v = sys.n_modes, sys.speed
@@ -474,8 +523,12 @@ def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray |
     phi = _shapes_on(sys, t, on)[0]
     r, rp, rpp = excitation.at(xi)  # (A, P) each
     f = np.zeros((sys.n_dof, excitation.n_profiles))
-    g = (sys.static_loads[:, None] - sys.mw[:, None] * v**2 * rpp - sys.kww[:, None] * r
-         - sys.cww[:, None] * v * rp)
+    g = (
+        sys.static_loads[:, None]
+        - sys.mw[:, None] * v**2 * rpp
+        - sys.kww[:, None] * r
+        - sys.cww[:, None] * v * rp
+    )
     f[:N] = phi.T @ g
     for j in range(sys.n_int.size):
         rows, axr, n = _vehicle_blocks(sys, j)
@@ -484,8 +537,9 @@ def force(sys: CoupledSystem, t: float, excitation: WheelInput, on: np.ndarray |
     return f
 
 
-def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialState,
-                    points: np.ndarray, record: bool = False) -> dict[str, np.ndarray]:
+def integrate_numpy(
+    sys: CoupledSystem, excitation: WheelInput, state0: InitialState, points: np.ndarray, record: bool = False
+) -> dict[str, np.ndarray]:
     """Plain dense integration (the reference path for the kernel).
 
     Every step is one dense solve of (M10); a step that contains support crossings
@@ -506,8 +560,11 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialS
     def coeffs(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if h not in coefficients:
             pm, bet, gam = bridge_coefficients(sys, h)
-            coefficients[h] = (pm, np.concatenate([bet, np.full(sys.n_internal, h * h / 4)]),
-                               np.concatenate([gam, np.full(sys.n_internal, h / 2)]))
+            coefficients[h] = (
+                pm,
+                np.concatenate([bet, np.full(sys.n_internal, h * h / 4)]),
+                np.concatenate([gam, np.full(sys.n_internal, h / 2)]),
+            )
         return coefficients[h]
 
     out = empty_peaks(P)
@@ -530,10 +587,8 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialS
             pm, bet_all, gam_all = coeffs(h)
             ut = u + h * vel + h * h / 4 * acc
             vt = vel + h / 2 * acc
-            ut[:N] = (pm[:, 0, 0, None] * u[:N] + pm[:, 0, 1, None] * vel[:N]
-                      + pm[:, 0, 2, None] * acc[:N])
-            vt[:N] = (pm[:, 1, 0, None] * u[:N] + pm[:, 1, 1, None] * vel[:N]
-                      + pm[:, 1, 2, None] * acc[:N])
+            ut[:N] = pm[:, 0, 0, None] * u[:N] + pm[:, 0, 1, None] * vel[:N] + pm[:, 0, 2, None] * acc[:N]
+            vt[:N] = pm[:, 1, 0, None] * u[:N] + pm[:, 1, 1, None] * vel[:N] + pm[:, 1, 2, None] * acc[:N]
             on = axles_on(sys, tb, h)
             mm, cc, kk = assemble(sys, tb, on)
             rhs = force(sys, tb, excitation, on) - cc @ vt - kk @ ut
@@ -554,7 +609,8 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialS
 
             raise NumericalError(
                 f"integration diverged or became non-finite at t = {t1:.4g} s "
-                f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)")
+                f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)"
+            )
         if record:
             hist[step] = u[:N], vel[:N], acc[:N]
     out["steps"] = sys.n_steps
@@ -566,9 +622,12 @@ def integrate_numpy(sys: CoupledSystem, excitation: WheelInput, state0: InitialS
 def empty_peaks(P: int) -> dict[str, np.ndarray]:
     """Zeroed peak arrays for P profiles (the integrators' result dictionary)."""
     return {
-        "peak_deflection": np.zeros(P), "peak_acceleration": np.zeros(P),
-        "deflection_point": np.zeros(P, np.int64), "deflection_time": np.zeros(P),
-        "acceleration_point": np.zeros(P, np.int64), "acceleration_time": np.zeros(P),
+        "peak_deflection": np.zeros(P),
+        "peak_acceleration": np.zeros(P),
+        "deflection_point": np.zeros(P, np.int64),
+        "deflection_time": np.zeros(P),
+        "acceleration_point": np.zeros(P, np.int64),
+        "acceleration_time": np.zeros(P),
     }
 
 
@@ -588,8 +647,9 @@ def parabola_peak(t0: float, y0: float, t1: float, y1: float, t2: float, y2: flo
     return y1 - b * b / (4.0 * c)
 
 
-def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict,
-                  crossing: bool = False) -> None:
+def _update_peaks(
+    out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict, crossing: bool = False
+) -> None:
     """Largest samples over points and time, refined between samples (M20) unless one of
     the three samples is at a support crossing (``crossing``).
 
@@ -600,8 +660,9 @@ def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict
         tr = track[name]
         for p in np.nonzero(tr["pending"])[0] if not crossing else []:
             k = out[f"{name}_point"][p]
-            out[f"peak_{name}"][p] = parabola_peak(tr["t_before"][p], tr["before"][p],
-                                                    out[f"{name}_time"][p], tr["raw"][p], t, val[k, p])
+            out[f"peak_{name}"][p] = parabola_peak(
+                tr["t_before"][p], tr["before"][p], out[f"{name}_time"][p], tr["raw"][p], t, val[k, p]
+            )
         tr["pending"][:] = False
         idx = np.argmax(val, axis=0)
         cols = np.arange(val.shape[1])
@@ -622,7 +683,15 @@ def _update_peaks(out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict
 def _peak_track(w0: np.ndarray, a0: np.ndarray) -> dict:
     """Empty peak tracking state for :func:`_update_peaks`, from the values at t = 0."""
     P = w0.shape[1]
-    return {name: {"raw": np.zeros(P), "before": np.zeros(P), "t_before": np.zeros(P),
-                   "pending": np.zeros(P, bool), "last": np.abs(v), "t_last": 0.0,
-                   "last_crossing": False}
-            for name, v in (("deflection", w0), ("acceleration", a0))}
+    return {
+        name: {
+            "raw": np.zeros(P),
+            "before": np.zeros(P),
+            "t_before": np.zeros(P),
+            "pending": np.zeros(P, bool),
+            "last": np.abs(v),
+            "t_last": 0.0,
+            "last_crossing": False,
+        }
+        for name, v in (("deflection", w0), ("acceleration", a0))
+    }

@@ -50,8 +50,11 @@ def read_toml(path: Path, kind: str = "file") -> dict:
         # utf-8-sig: accept the byte-order mark some Windows editors write.
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
-                         f"save the {kind} as UTF-8", path) from None
+        raise InputError(
+            f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+            f"save the {kind} as UTF-8",
+            path,
+        ) from None
     if not text.strip():
         raise InputError(f"the {kind} is empty", path)
     try:
@@ -68,5 +71,3 @@ def _reason(exc: BaseException) -> str:
     """One line describing an OS error: its strerror, else its text."""
     text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
     return " ".join(str(text).split())
-
-

@@ -61,8 +61,19 @@ from .vehicles import (
     natural_frequencies,
 )
 
-__all__ = ["MAX_AXLES", "MAX_FILE_BYTES", "MAX_TRAIN_LENGTH", "MAX_VEHICLES", "MAX_VEHICLE_FREQUENCY",
-           "Train", "builtin_trains", "get_train", "load_train", "train_from_dict", "hslm_a"]
+__all__ = [
+    "MAX_AXLES",
+    "MAX_FILE_BYTES",
+    "MAX_TRAIN_LENGTH",
+    "MAX_VEHICLES",
+    "MAX_VEHICLE_FREQUENCY",
+    "Train",
+    "builtin_trains",
+    "get_train",
+    "load_train",
+    "train_from_dict",
+    "hslm_a",
+]
 
 # Limits of a train file. Each is checked on the file's numbers, before any vehicle
 # is expanded, so an absurd input fails at once instead of exhausting memory or
@@ -161,14 +172,15 @@ class _Spec(BaseModel):
         """Refuse a position outside ``[0, length]`` naming the vehicle, key, value and range."""
         allowed = f"allowed 0 .. {self.length:g} m (0 .. length)"
         if value < 0:
-            raise _spec_error(f"{self.label}: {key} = {value:g} m lies ahead of the vehicle front; "
-                              f"{allowed}")
+            raise _spec_error(f"{self.label}: {key} = {value:g} m lies ahead of the vehicle front; {allowed}")
         if value > self.length:
-            raise _spec_error(f"{self.label}: {key} = {value:g} m lies behind the vehicle's rear "
-                              f"end; {allowed}")
+            raise _spec_error(
+                f"{self.label}: {key} = {value:g} m lies behind the vehicle's rear end; {allowed}"
+            )
         if 0 < value < MIN_POSITION:
-            raise _spec_error(f"{self.label}: {key} = {value:g} m: a position is 0 or at least "
-                              f"{MIN_POSITION:g} m")
+            raise _spec_error(
+                f"{self.label}: {key} = {value:g} m: a position is 0 or at least {MIN_POSITION:g} m"
+            )
 
     def _check_frequency(self, vehicle: Vehicle) -> None:
         """Refuse a vehicle whose fastest mode no railway vehicle has (see MAX_VEHICLE_FREQUENCY)."""
@@ -180,7 +192,8 @@ class _Spec(BaseModel):
             raise _spec_error(
                 f"{self.label}: its {name} mode has a natural frequency of {f:.3g} Hz, above the "
                 f"{MAX_VEHICLE_FREQUENCY:g} Hz limit (railway vehicles stay below a few tens of Hz): check "
-                "the masses, stiffnesses and their units")
+                "the masses, stiffnesses and their units"
+            )
 
 
 class MovingForceSpec(_Spec):
@@ -201,8 +214,10 @@ class MovingForceSpec(_Spec):
     @model_validator(mode="after")
     def _same_length(self) -> MovingForceSpec:
         if len(self.axles) != len(self.loads):
-            raise _spec_error(f"{self.label}: axles and loads must have the same number of "
-                              f"entries (got {len(self.axles)} axles, {len(self.loads)} loads)")
+            raise _spec_error(
+                f"{self.label}: axles and loads must have the same number of "
+                f"entries (got {len(self.axles)} axles, {len(self.loads)} loads)"
+            )
         for k, a in enumerate(self.axles):
             self._check_position(f"axles[{k}]", a)
         return self
@@ -232,8 +247,9 @@ class SprungMassSpec(_Spec):
         return self
 
     def build(self) -> SprungMass:
-        return SprungMass(self.length, self.axles[0], self.mass, self.stiffness, self.damping,
-                          self.wheel_mass)
+        return SprungMass(
+            self.length, self.axles[0], self.mass, self.stiffness, self.damping, self.wheel_mass
+        )
 
 
 class RailVehicleSpec(_Spec):
@@ -268,15 +284,18 @@ class RailVehicleSpec(_Spec):
         self._check_position("front_overhang (first axle)", self.front_overhang)
         if self.wheelbase >= self.pivot_distance:
             # Otherwise the bogies overlap and the axles are no longer front to rear.
-            raise _spec_error(f"{self.label}: wheelbase = {self.wheelbase:g} m must be shorter "
-                              f"than pivot_distance = {self.pivot_distance:g} m")
+            raise _spec_error(
+                f"{self.label}: wheelbase = {self.wheelbase:g} m must be shorter "
+                f"than pivot_distance = {self.pivot_distance:g} m"
+            )
         rear = self.axles_from_front[-1]
         if rear > self.length + AXLE_TOLERANCE:
             raise _spec_error(
                 f"{self.label}: the rear axle at front_overhang + pivot_distance + wheelbase = "
                 f"{self.front_overhang:g} + {self.pivot_distance:g} + {self.wheelbase:g} = "
                 f"{rear:g} m lies behind the vehicle's rear end; allowed 0 .. {self.length:g} m "
-                "(0 .. length)")
+                "(0 .. length)"
+            )
         self._check_frequency(self.build())
         return self
 
@@ -285,8 +304,7 @@ class RailVehicleSpec(_Spec):
         return RailVehicle(**data)
 
 
-VehicleSpec = Annotated[MovingForceSpec | SprungMassSpec | RailVehicleSpec,
-                        Field(discriminator="kind")]
+VehicleSpec = Annotated[MovingForceSpec | SprungMassSpec | RailVehicleSpec, Field(discriminator="kind")]
 
 
 class TrainSpec(BaseModel):
@@ -314,16 +332,20 @@ def _check_size(spec: TrainSpec) -> None:
     # Counts first, in exact integers: a count of 10**400 must never reach a float.
     n_vehicles = sum(v.count for v in spec.vehicles)
     if n_vehicles > MAX_VEHICLES:
-        raise InputError(f"vehicles: the train has {_how_many(n_vehicles)} vehicles (count summed "
-                         f"over [[vehicles]]), more than the limit of {MAX_VEHICLES}")
+        raise InputError(
+            f"vehicles: the train has {_how_many(n_vehicles)} vehicles (count summed "
+            f"over [[vehicles]]), more than the limit of {MAX_VEHICLES}"
+        )
     n_axles = sum(v.count * v.n_axles for v in spec.vehicles)
     if n_axles > MAX_AXLES:
-        raise InputError(f"vehicles: the train has {_how_many(n_axles)} axles, more than the "
-                         f"limit of {MAX_AXLES}")
+        raise InputError(
+            f"vehicles: the train has {_how_many(n_axles)} axles, more than the limit of {MAX_AXLES}"
+        )
     length = math.fsum(v.count * v.length for v in spec.vehicles)
     if length > MAX_TRAIN_LENGTH:
-        raise InputError(f"vehicles: the train is {length:.6g} m long, more than the limit of "
-                         f"{MAX_TRAIN_LENGTH:g} m")
+        raise InputError(
+            f"vehicles: the train is {length:.6g} m long, more than the limit of {MAX_TRAIN_LENGTH:g} m"
+        )
 
 
 @dataclass(frozen=True)
@@ -362,8 +384,9 @@ class Train:
     @property
     def axle_positions(self) -> np.ndarray:
         """All axle positions behind the train front [m], front to rear."""
-        return np.concatenate([f + np.asarray(v.axles, float)
-                               for f, v in zip(self.vehicle_fronts, self.vehicles, strict=True)])
+        return np.concatenate(
+            [f + np.asarray(v.axles, float) for f, v in zip(self.vehicle_fronts, self.vehicles, strict=True)]
+        )
 
     def matrices(self) -> list[VehicleMatrices]:
         return [v.matrices() for v in self.vehicles]
@@ -376,9 +399,9 @@ class Train:
     def as_moving_forces(self) -> Train:
         """The same train with every vehicle replaced by its static axle loads."""
         vehicles = tuple(
-            MovingForce(v.length, tuple(float(a) for a in m.axles),
-                        tuple(float(s) for s in m.static_loads))
-            for v, m in zip(self.vehicles, self.matrices(), strict=True))
+            MovingForce(v.length, tuple(float(a) for a in m.axles), tuple(float(s) for s in m.static_loads))
+            for v, m in zip(self.vehicles, self.matrices(), strict=True)
+        )
         return Train(self.name, vehicles, self.names, self.description)
 
 
@@ -471,6 +494,9 @@ def get_train(name: str) -> Train:
     files = resources.files("railbridge.data").joinpath("trains")
     path = files.joinpath(f"{key}.toml")
     if not path.is_file():
-        raise InputError(f"unknown train '{name}'{_suggest(key, builtin_trains())}; "
-                         f"built in: {', '.join(builtin_trains())}", key="name")
+        raise InputError(
+            f"unknown train '{name}'{_suggest(key, builtin_trains())}; "
+            f"built in: {', '.join(builtin_trains())}",
+            key="name",
+        )
     return train_from_dict(tomllib.loads(path.read_text()), f"built-in train {key}")

@@ -158,8 +158,7 @@ def _check_positive(obj: object, names: tuple[str, ...], allow_zero: tuple[str, 
         ok = ok and (value == 0 or abs(value) >= sys.float_info.min)
         if not ok:
             need = "non-negative" if name in allow_zero else "positive"
-            raise ValueError(f"{type(obj).__name__} {name} must be {need} and not denormal, "
-                             f"got {value!r}")
+            raise ValueError(f"{type(obj).__name__} {name} must be {need} and not denormal, got {value!r}")
 
 
 def _check_axles(obj: object, axles: tuple[float, ...], length: float) -> None:
@@ -171,8 +170,10 @@ def _check_axles(obj: object, axles: tuple[float, ...], length: float) -> None:
     """
     for k, a in enumerate(axles):
         if not (math.isfinite(a) and 0.0 <= a <= length + AXLE_TOLERANCE):
-            raise ValueError(f"{type(obj).__name__} axle {k} at {a!r} m lies outside the vehicle: "
-                             f"allowed 0 .. {length:g} m (0 .. length)")
+            raise ValueError(
+                f"{type(obj).__name__} axle {k} at {a!r} m lies outside the vehicle: "
+                f"allowed 0 .. {length:g} m (0 .. length)"
+            )
 
 
 @dataclass(frozen=True)
@@ -210,9 +211,16 @@ class MovingForce:
         n = len(self.axles)
         z = np.zeros((0, n))
         return VehicleMatrices(
-            m00=np.zeros((0, 0)), c00=np.zeros((0, 0)), k00=np.zeros((0, 0)), k0w=z, c0w=z,
-            mww=np.zeros(n), cww=np.zeros(n), kww=np.zeros(n),
-            static_loads=np.asarray(self.loads, float), axles=np.asarray(self.axles, float),
+            m00=np.zeros((0, 0)),
+            c00=np.zeros((0, 0)),
+            k00=np.zeros((0, 0)),
+            k0w=z,
+            c0w=z,
+            mww=np.zeros(n),
+            cww=np.zeros(n),
+            kww=np.zeros(n),
+            static_loads=np.asarray(self.loads, float),
+            axles=np.asarray(self.axles, float),
         )
 
 
@@ -245,8 +253,11 @@ class SprungMass:
     kind: str = field(default="sprung-mass", init=False)
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("length", "mass", "stiffness", "damping", "wheel_mass"),
-                        allow_zero=("damping", "wheel_mass"))
+        _check_positive(
+            self,
+            ("length", "mass", "stiffness", "damping", "wheel_mass"),
+            allow_zero=("damping", "wheel_mass"),
+        )
         _check_axles(self, (float(self.axle),), self.length)
 
     @property
@@ -256,8 +267,9 @@ class SprungMass:
     def matrices(self) -> VehicleMatrices:
         springs = [({0: 1.0}, {1: 1.0}, self.stiffness, self.damping)]
         gravity = GRAVITY * np.array([self.mass, self.wheel_mass])
-        return _assemble(1, 1, [self.mass], [self.wheel_mass], springs, gravity,
-                         np.array([self.axle]), ("body bounce",))
+        return _assemble(
+            1, 1, [self.mass], [self.wheel_mass], springs, gravity, np.array([self.axle]), ("body bounce",)
+        )
 
 
 @dataclass(frozen=True)
@@ -308,9 +320,21 @@ class RailVehicle:
     def __post_init__(self) -> None:
         _check_positive(
             self,
-            ("length", "front_overhang", "pivot_distance", "wheelbase", "body_mass",
-             "body_pitch_inertia", "bogie_mass", "bogie_pitch_inertia", "wheelset_mass",
-             "primary_stiffness", "primary_damping", "secondary_stiffness", "secondary_damping"),
+            (
+                "length",
+                "front_overhang",
+                "pivot_distance",
+                "wheelbase",
+                "body_mass",
+                "body_pitch_inertia",
+                "bogie_mass",
+                "bogie_pitch_inertia",
+                "wheelset_mass",
+                "primary_stiffness",
+                "primary_damping",
+                "secondary_stiffness",
+                "secondary_damping",
+            ),
             allow_zero=("front_overhang", "wheelset_mass", "primary_damping", "secondary_damping"),
         )
         # The axles follow from the geometry (see ``axles``): the first at front_overhang,
@@ -330,22 +354,34 @@ class RailVehicle:
         # 6..9 wheelsets front to rear. Offsets are positive toward the front.
         springs = []
         for zb, e in ((2, a), (4, -a)):
-            springs.append(({0: 1.0, 1: e}, {zb: 1.0}, self.secondary_stiffness,
-                            self.secondary_damping))
+            springs.append(({0: 1.0, 1: e}, {zb: 1.0}, self.secondary_stiffness, self.secondary_damping))
         wheel = 6
         for zb, tb in ((2, 3), (4, 5)):
             for e in (b, -b):
-                springs.append(({zb: 1.0, tb: e}, {wheel: 1.0}, self.primary_stiffness,
-                                self.primary_damping))
+                springs.append(({zb: 1.0, tb: e}, {wheel: 1.0}, self.primary_stiffness, self.primary_damping))
                 wheel += 1
-        masses = [self.body_mass, self.body_pitch_inertia, self.bogie_mass,
-                  self.bogie_pitch_inertia, self.bogie_mass, self.bogie_pitch_inertia]
-        gravity = GRAVITY * np.array([self.body_mass, 0.0, self.bogie_mass, 0.0,
-                                      self.bogie_mass, 0.0] + [self.wheelset_mass] * 4)
-        names = ("body bounce", "body pitch", "front bogie bounce", "front bogie pitch",
-                 "rear bogie bounce", "rear bogie pitch")
-        return _assemble(6, 4, masses, [self.wheelset_mass] * 4, springs, gravity,
-                         np.array(self.axles), names)
+        masses = [
+            self.body_mass,
+            self.body_pitch_inertia,
+            self.bogie_mass,
+            self.bogie_pitch_inertia,
+            self.bogie_mass,
+            self.bogie_pitch_inertia,
+        ]
+        gravity = GRAVITY * np.array(
+            [self.body_mass, 0.0, self.bogie_mass, 0.0, self.bogie_mass, 0.0] + [self.wheelset_mass] * 4
+        )
+        names = (
+            "body bounce",
+            "body pitch",
+            "front bogie bounce",
+            "front bogie pitch",
+            "rear bogie bounce",
+            "rear bogie pitch",
+        )
+        return _assemble(
+            6, 4, masses, [self.wheelset_mass] * 4, springs, gravity, np.array(self.axles), names
+        )
 
     @property
     def mass(self) -> float:

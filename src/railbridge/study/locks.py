@@ -46,8 +46,7 @@ def acquire_lock(path: Path) -> Path:
     import socket
 
     lock = _lock_path(path)
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time(),
-          "heartbeat": time.time()}
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time(), "heartbeat": time.time()}
     for _ in range(2):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
@@ -64,7 +63,8 @@ def acquire_lock(path: Path) -> Path:
                 continue
             raise StoreLockedError(
                 f"{path}: another run (pid {other.get('pid')} on {other.get('host')}) is writing "
-                f"this store; lock file {lock}") from None
+                f"this store; lock file {lock}"
+            ) from None
         with os.fdopen(fd, "w") as fh:
             json.dump(me, fh)
         return lock

@@ -31,8 +31,9 @@ def system_steps(spec: StudySpec, system: System) -> int:
     return steps
 
 
-def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.0),
-         workers: int | None = None) -> dict:
+def plan(
+    spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.0), workers: int | None = None
+) -> dict:
     """Number of analyses and projected wall time from a short measured calibration.
 
     Every system's step count follows from the time-step rule (the nominal count: the
@@ -63,18 +64,17 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.
     rates, setups, inits = [], [], []
     for s in dict.fromkeys([costliest, cheapest]):
         bridge = s.bridge(spec.modes)
-        prof = harmonic_profiles(german_spectrum(s.quality, spec.wavelengths), spec.profiles,
-                                 spec.harmonics, spec.seed)
+        prof = harmonic_profiles(
+            german_spectrum(s.quality, spec.wavelengths), spec.profiles, spec.harmonics, spec.seed
+        )
         t0 = time.perf_counter()
         ex = wheel_input(prof, *track_range(bridge, train, spec.approach, 1.0), _grid_step(prof))
         setups.append(time.perf_counter() - t0)
         pts = np.linspace(0.0, s.span, spec.points)
         cases = []
         for v in calibration_speeds:
-            dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period,
-                                spec.integrator)
-            sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration,
-                                spec.integrator)
+            dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period, spec.integrator)
+            sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration, spec.integrator)
             t0 = time.perf_counter()
             cases.append((sys_, initial_state(sys_, prof, ex)))
             inits.append(time.perf_counter() - t0)
@@ -102,22 +102,27 @@ def plan(spec: StudySpec, calibration_speeds: Sequence[float] = (20.0, 50.0, 80.
     total_steps = sum(by_span.values())
     # A small allowance for statistics, store writes and scheduling per system.
     overhead = 0.02
-    per_span = {L: v / rate_at(L) + setup * sum(1 for x in sy if x.span == L)
-                for L, v in by_span.items()}
+    per_span = {L: v / rate_at(L) + setup * sum(1 for x in sy if x.span == L) for L, v in by_span.items()}
     core_seconds = sum(per_span.values())
     return {
-        "name": spec.name, "systems": spec.n_systems, "profiles": spec.profiles,
-        "speeds": len(spec.speeds), "analyses": spec.n_analyses,
-        "time_steps": total_steps, "steps_per_second_one_core": rate,
+        "name": spec.name,
+        "systems": spec.n_systems,
+        "profiles": spec.profiles,
+        "speeds": len(spec.speeds),
+        "analyses": spec.n_analyses,
+        "time_steps": total_steps,
+        "steps_per_second_one_core": rate,
         "steps_per_second_by_span": {f"{k:g}": rate_at(k) for k in sorted(by_span)},
-        "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in
-                        dict.fromkeys([costliest, cheapest])],
+        "calibration": [
+            f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in dict.fromkeys([costliest, cheapest])
+        ],
         "workers": n_workers,
         "projected_seconds": core_seconds * (1 + overhead) / n_workers,
-        "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers
-                            for k, v in sorted(per_span.items())},
-        "seconds_per_system": {f"{k:g}": v * (1 + overhead) / sum(1 for x in sy if x.span == k)
-                               for k, v in sorted(per_span.items())},
+        "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers for k, v in sorted(per_span.items())},
+        "seconds_per_system": {
+            f"{k:g}": v * (1 + overhead) / sum(1 for x in sy if x.span == k)
+            for k, v in sorted(per_span.items())
+        },
         "setup_seconds_per_system": setup,
     }
 

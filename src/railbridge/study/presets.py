@@ -12,28 +12,39 @@ def _paper() -> StudySpec:
         name="paper",
         spans=tuple(10.0 + 2.5 * k for k in range(9)),
         description="Paper §3.3/§4.1 main grid: 9 spans x 5 frequencies x 3 masses x 3 damping "
-                    "laws x 3 rail qualities = 1215 systems x 150 profiles x 81 speeds")
+        "laws x 3 rail qualities = 1215 systems x 150 profiles x 81 speeds",
+    )
 
 
 def _convergence() -> StudySpec:
     return StudySpec(
-        name="convergence", spans=(10.0, 20.0, 30.0), n_frequencies=3, profiles=1000,
+        name="convergence",
+        spans=(10.0, 20.0, 30.0),
+        n_frequencies=3,
+        profiles=1000,
         description="Paper §3.3 convergence study: 3 spans x 3 frequencies x 3 masses x 3 damping "
-                    "laws x 3 qualities = 243 systems x 1000 profiles x 81 speeds")
+        "laws x 3 qualities = 243 systems x 1000 profiles x 81 speeds",
+    )
 
 
 def _quick() -> StudySpec:
     return StudySpec(
-        name="quick", spans=(10.0, 20.0, 30.0), n_frequencies=2, n_masses=1,
-        damping=("prestressed",), qualities=(0.5, 1.0),
-        speeds=tuple(float(v) for v in range(20, 91, 5)), profiles=40, harmonics=500,
+        name="quick",
+        spans=(10.0, 20.0, 30.0),
+        n_frequencies=2,
+        n_masses=1,
+        damping=("prestressed",),
+        qualities=(0.5, 1.0),
+        speeds=tuple(float(v) for v in range(20, 91, 5)),
+        profiles=40,
+        harmonics=500,
         resamples=500,
         description="A small grid for a first look and for CI: 3 spans x 2 frequencies x 1 mass "
-                    "x 1 damping law x 2 qualities = 12 systems x 40 profiles x 15 speeds")
+        "x 1 damping law x 2 qualities = 12 systems x 40 profiles x 15 speeds",
+    )
 
 
-PRESETS: dict[str, Callable[[], StudySpec]] = {"paper": _paper, "convergence": _convergence,
-                                               "quick": _quick}
+PRESETS: dict[str, Callable[[], StudySpec]] = {"paper": _paper, "convergence": _convergence, "quick": _quick}
 
 
 def preset(name: str) -> StudySpec:

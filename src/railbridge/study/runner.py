@@ -45,10 +45,19 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     spectrum = german_spectrum(system.quality, spec.wavelengths)
     seed = np.random.SeedSequence(spec.seed, spawn_key=(q_index,))
     profiles = harmonic_profiles(spectrum, spec.profiles, spec.harmonics, seed)
-    ds = simulate(bridge, train, list(spec.speeds), profiles, model=spec.model,
-                  steps_per_period=spec.steps_per_period, approach=spec.approach,
-                  free_vibration=spec.free_vibration, points=spec.points, workers=workers,
-                  integrator=spec.integrator)
+    ds = simulate(
+        bridge,
+        train,
+        list(spec.speeds),
+        profiles,
+        model=spec.model,
+        steps_per_period=spec.steps_per_period,
+        approach=spec.approach,
+        free_vibration=spec.free_vibration,
+        points=spec.points,
+        workers=workers,
+        integrator=spec.integrator,
+    )
     stats = analyse(ds, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
     out = {}
     for name in _SPEED_VARS:
@@ -61,15 +70,15 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
         for name in _PEAK_VARS:
             out[name] = ds[name]
     note = ds.attrs.get("warnings", "[]")
-    note = note if len(note) <= WARNING_CHARS else note[:WARNING_CHARS - 5] + '..."]'
+    note = note if len(note) <= WARNING_CHARS else note[: WARNING_CHARS - 5] + '..."]'
     out["warnings"] = xr.DataArray(np.array(note, dtype=f"<U{WARNING_CHARS}"))
-    res = xr.Dataset(out).drop_vars([c for c in ("profile", "speed", "slope_limit")
-                                     if c in xr.Dataset(out).coords])
+    res = xr.Dataset(out).drop_vars(
+        [c for c in ("profile", "speed", "slope_limit") if c in xr.Dataset(out).coords]
+    )
     return res.expand_dims({d: 1 for d in GRID_DIMS})
 
 
-def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]],
-                threads: int = 1) -> list[tuple]:
+def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]], threads: int = 1) -> list[tuple]:
     """Dask task: compute some systems, write each region, then flag it done.
 
     ``threads`` runs a system's speeds in that many threads (the last tasks use every
@@ -86,14 +95,20 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]],
         region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
-            res.to_zarr(path, region={**region, "speed": slice(None), "profile": slice(None),
-                                      "slope_limit": slice(None)} if spec.store_peaks else
-                        {**region, "speed": slice(None), "slope_limit": slice(None)},
-                        consolidated=False)
+            res.to_zarr(
+                path,
+                region={**region, "speed": slice(None), "profile": slice(None), "slope_limit": slice(None)}
+                if spec.store_peaks
+                else {**region, "speed": slice(None), "slope_limit": slice(None)},
+                consolidated=False,
+            )
             _fsync_tree(Path(path))
-            flags = xr.Dataset({"done": (GRID_DIMS, np.ones((1,) * 5, np.int8)),
-                                "task_seconds": (GRID_DIMS, np.full((1,) * 5,
-                                                                    time.perf_counter() - t0))})
+            flags = xr.Dataset(
+                {
+                    "done": (GRID_DIMS, np.ones((1,) * 5, np.int8)),
+                    "task_seconds": (GRID_DIMS, np.full((1,) * 5, time.perf_counter() - t0)),
+                }
+            )
             flags.to_zarr(path, region=region, consolidated=False)
         written.append(tuple(idx))
     return written
@@ -140,9 +155,15 @@ def pending(path: str | Path) -> list[tuple[int, ...]]:
     return [tuple(int(i) for i in idx) for idx in np.argwhere(done == 0)]
 
 
-def run_study(spec: StudySpec, path: str | Path, *, workers: int | None = None,
-              scheduler: str | None = None, task_systems: int | None = None,
-              progress: Callable[[int, int], None] | None = None) -> dict:
+def run_study(
+    spec: StudySpec,
+    path: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    task_systems: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
     """Create or resume a study store and run every system not yet done.
 
     Parameters
@@ -199,8 +220,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     else:
         stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
         if stored.to_json() != spec.to_json():
-            raise ValueError(f"{path}: the store holds a different study ('{stored.name}'); "
-                             "use another --store or the same study definition")
+            raise ValueError(
+                f"{path}: the store holds a different study ('{stored.name}'); "
+                "use another --store or the same study definition"
+            )
     todo = pending(path)
     # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
     # evenly loaded to the end. Results do not depend on the order.
@@ -208,7 +231,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     todo.sort(key=lambda i: -table[i].frequency)
     total = spec.n_systems
     per = spec.task_systems if task_systems is None else task_systems
-    groups = [todo[k:k + per] for k in range(0, len(todo), per)]
+    groups = [todo[k : k + per] for k in range(0, len(todo), per)]
     stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
     t0 = time.perf_counter()
     if groups:
@@ -217,17 +240,25 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             client = Client(scheduler)
         else:
             n = workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(cluster)
         stats["cluster_seconds"] = time.perf_counter() - t0
         try:
             spec_json = spec.to_json()
             n_run = len(client.scheduler_info().get("workers", {})) or 1
             # The last n_run tasks run last and alone at the end: let each use n_run threads.
-            futures = {client.submit(_write_task, str(path), spec_json, [list(i) for i in g],
-                                     n_run if k >= len(groups) - n_run else 1,
-                                     pure=False, retries=2): g for k, g in enumerate(groups)}
+            futures = {
+                client.submit(
+                    _write_task,
+                    str(path),
+                    spec_json,
+                    [list(i) for i in g],
+                    n_run if k >= len(groups) - n_run else 1,
+                    pure=False,
+                    retries=2,
+                ): g
+                for k, g in enumerate(groups)
+            }
             done = total - len(todo)
             failed: list[tuple[int, ...]] = []
             for fut in as_completed(list(futures)):

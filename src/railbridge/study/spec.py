@@ -81,8 +81,12 @@ class StudySpec:
 
     def __post_init__(self) -> None:
         # Refused here, when the study is defined, rather than by a worker hours into a run.
-        _count(self.profiles, "profiles", MIN_PROFILES,
-               " for the bootstrap convergence fit of the required sample sizes")
+        _count(
+            self.profiles,
+            "profiles",
+            MIN_PROFILES,
+            " for the bootstrap convergence fit of the required sample sizes",
+        )
         _count(self.task_systems, "task_systems", 1, " (systems per Dask task)")
 
     @property
@@ -104,8 +108,7 @@ class StudySpec:
     @classmethod
     def from_json(cls, text: str) -> StudySpec:
         data = json.loads(text)
-        for key in ("spans", "qualities", "damping", "speeds", "mass_min", "mass_max",
-                    "wavelengths"):
+        for key in ("spans", "qualities", "damping", "speeds", "mass_min", "mass_max", "wavelengths"):
             data[key] = tuple(data[key])
         if data.get("frequencies") is not None:
             data["frequencies"] = tuple(data["frequencies"])
@@ -158,6 +161,5 @@ def systems(spec: StudySpec) -> list[System]:
                 for d, law in enumerate(spec.damping):
                     z = damping_value(spec, span, law)
                     for q, a in enumerate(spec.qualities):
-                        out.append(System((i, j, k, d, q), float(span), float(f), float(m), z,
-                                          float(a)))
+                        out.append(System((i, j, k, d, q), float(span), float(f), float(m), z, float(a)))
     return out

@@ -64,8 +64,11 @@ def _coords(spec: StudySpec) -> dict:
         "frequency": ("frequency", np.arange(shape[1]), {"long_name": "frequency index"}),
         "mass": ("mass", np.arange(shape[2]), {"long_name": "mass index"}),
         "damping": ("damping", list(spec.damping), {"long_name": "EN 1991-2 Table 6.6 law"}),
-        "quality": ("quality", np.asarray(spec.qualities, float),
-                    {"long_name": "rail quality a (0 good, 1 poor)"}),
+        "quality": (
+            "quality",
+            np.asarray(spec.qualities, float),
+            {"long_name": "rail quality a (0 good, 1 poor)"},
+        ),
         "speed": ("speed", np.asarray(spec.speeds, float), {"units": "m/s"}),
         "profile": ("profile", np.arange(spec.profiles)),
         "slope_limit": ("slope_limit", np.asarray(SLOPE_LIMITS, float)),
@@ -75,11 +78,21 @@ def _coords(spec: StudySpec) -> dict:
     }
 
 
-_SPEED_VARS = [f"{s}_{q}" for q in ("deflection", "acceleration")
-               for s in ("mean", "std", "q95", "reference", "mean_amplification",
-                         "std_amplification", "q95_amplification", "chi_sls")] + ["time_step"]
-_REQ_VARS = [f"required_profiles_{s}_{q}" for q in ("deflection", "acceleration")
-             for s in ("mean", "std")]
+_SPEED_VARS = [
+    f"{s}_{q}"
+    for q in ("deflection", "acceleration")
+    for s in (
+        "mean",
+        "std",
+        "q95",
+        "reference",
+        "mean_amplification",
+        "std_amplification",
+        "q95_amplification",
+        "chi_sls",
+    )
+] + ["time_step"]
+_REQ_VARS = [f"required_profiles_{s}_{q}" for q in ("deflection", "acceleration") for s in ("mean", "std")]
 _PEAK_VARS = ["peak_deflection", "peak_acceleration"]
 
 
@@ -94,12 +107,16 @@ def _template(spec: StudySpec) -> xr.Dataset:
     for name in _SPEED_VARS:
         data[name] = ((*g, "speed"), da.full((*shape, ns), np.nan, chunks=(*chunks1, ns)))
     for name in _REQ_VARS:
-        data[name] = ((*g, "speed", "slope_limit"),
-                      da.full((*shape, ns, nl), -1, dtype=np.int64, chunks=(*chunks1, ns, nl)))
+        data[name] = (
+            (*g, "speed", "slope_limit"),
+            da.full((*shape, ns, nl), -1, dtype=np.int64, chunks=(*chunks1, ns, nl)),
+        )
     if spec.store_peaks:
         for name in _PEAK_VARS:
-            data[name] = ((*g, "speed", "profile"),
-                          da.full((*shape, ns, npf), np.nan, chunks=(*chunks1, ns, npf)))
+            data[name] = (
+                (*g, "speed", "profile"),
+                da.full((*shape, ns, npf), np.nan, chunks=(*chunks1, ns, npf)),
+            )
     data["warnings"] = (g, da.full(shape, "", dtype=f"<U{WARNING_CHARS}", chunks=chunks1))
     data["done"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
     data["failed"] = (g, da.zeros(shape, dtype=np.int8, chunks=chunks1))
@@ -108,8 +125,7 @@ def _template(spec: StudySpec) -> xr.Dataset:
     ds = xr.Dataset(data, coords=_coords(spec))
     for name in ds.data_vars:
         for q, u in units.items():
-            if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls",
-                                                                  "required")):
+            if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls", "required")):
                 ds[name].attrs["units"] = u
     # The template's values are never written (create_store uses compute=False): what a
     # region not yet written - or a chunk lost from disk - reads back as is the Zarr fill
@@ -119,9 +135,14 @@ def _template(spec: StudySpec) -> xr.Dataset:
             ds[name].encoding["_FillValue"] = np.nan
     for name in _REQ_VARS:
         ds[name].encoding["_FillValue"] = INT_FILL
-    ds.attrs.update(study=spec.to_json(), railbridge_version=__version__,
-                    store_format=STORE_FORMAT, seed=spec.seed, complete=0,
-                    seeds="profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))")
+    ds.attrs.update(
+        study=spec.to_json(),
+        railbridge_version=__version__,
+        store_format=STORE_FORMAT,
+        seed=spec.seed,
+        complete=0,
+        seeds="profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))",
+    )
     return ds
 
 
@@ -166,8 +187,9 @@ def _read(ds: xr.Dataset, name: str, path: str | Path) -> np.ndarray:
     try:
         return np.asarray(ds.variables[name].load().values)
     except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many types on bad bytes
-        raise StoreError(f"{path}: variable '{name}' cannot be read, a chunk is damaged "
-                         f"({_why(exc)})") from None
+        raise StoreError(
+            f"{path}: variable '{name}' cannot be read, a chunk is damaged ({_why(exc)})"
+        ) from None
 
 
 def _same_values(stored: np.ndarray, expected: np.ndarray) -> bool:
@@ -200,55 +222,54 @@ def _open_checked(path: str | Path) -> tuple[xr.Dataset, StudySpec]:
             warnings.simplefilter("ignore")
             ds = open_store(path)
     except Exception as exc:  # noqa: BLE001 - any unreadable metadata is a damaged store
-        raise StoreError(f"{not_study}, or a damaged one: cannot open it as Zarr "
-                         f"({_why(exc)})") from None
+        raise StoreError(f"{not_study}, or a damaged one: cannot open it as Zarr ({_why(exc)})") from None
     attrs = ds.attrs
     if "study" not in attrs and "store_format" not in attrs:
-        raise StoreError(f"{not_study}: it has no 'study' or 'store_format' attribute (the "
-                         "results.zarr of a single `railbridge run` is not a study store)")
+        raise StoreError(
+            f"{not_study}: it has no 'study' or 'store_format' attribute (the "
+            "results.zarr of a single `railbridge run` is not a study store)"
+        )
     if "store_format" not in attrs:
         raise StoreError(f"{path}: store attribute 'store_format' is missing")
     fmt = attrs["store_format"]
     if not isinstance(fmt, int | np.integer) or isinstance(fmt, bool | np.bool_):
-        raise StoreError(f"{path}: store attribute 'store_format' is not an integer "
-                         f"(got {fmt!r:.60})")
+        raise StoreError(f"{path}: store attribute 'store_format' is not an integer (got {fmt!r:.60})")
     if fmt != STORE_FORMAT:
-        raise StoreError(f"{path}: store format {fmt} written by railbridge "
-                         f"{attrs.get('railbridge_version', '?')}; this version reads format "
-                         f"{STORE_FORMAT}: re-run the study into a new store")
+        raise StoreError(
+            f"{path}: store format {fmt} written by railbridge "
+            f"{attrs.get('railbridge_version', '?')}; this version reads format "
+            f"{STORE_FORMAT}: re-run the study into a new store"
+        )
     text = attrs.get("study")
     if text is None:
         raise StoreError(f"{path}: store attribute 'study' is missing")
     if not isinstance(text, str):
-        raise StoreError(f"{path}: store attribute 'study' is not a string (got "
-                         f"{type(text).__name__})")
+        raise StoreError(f"{path}: store attribute 'study' is not a string (got {type(text).__name__})")
     try:
         data = json.loads(text)
     except ValueError as exc:
-        raise StoreError(f"{path}: store attribute 'study' is not valid JSON ({_why(exc)})"
-                         ) from None
+        raise StoreError(f"{path}: store attribute 'study' is not valid JSON ({_why(exc)})") from None
     if not isinstance(data, dict):
         raise StoreError(f"{path}: store attribute 'study' is not a JSON object")
     try:
         spec = StudySpec.from_json(text)
         coords = _coords(spec)  # evaluates every grid value: wrong types fail here
     except Exception as exc:  # noqa: BLE001 - arbitrary JSON can fail in many ways
-        raise StoreError(f"{path}: store attribute 'study' is not a valid study definition "
-                         f"({_why(exc)})") from None
+        raise StoreError(
+            f"{path}: store attribute 'study' is not a valid study definition ({_why(exc)})"
+        ) from None
     for name, (dims, values, *_) in coords.items():
         if name not in ds.variables:
             raise StoreError(f"{path}: coordinate '{name}' is missing")
         if ds[name].dims != (dims if isinstance(dims, tuple) else (dims,)):
             raise StoreError(f"{path}: coordinate '{name}' has dimensions {ds[name].dims}")
         if not _same_values(_read(ds, name, path), np.asarray(values)):
-            raise StoreError(f"{path}: coordinate '{name}' does not match the study recorded "
-                             "in the store")
+            raise StoreError(f"{path}: coordinate '{name}' does not match the study recorded in the store")
     for name, (dims, kind) in _expected_vars(spec).items():
         if name not in ds.data_vars:
             raise StoreError(f"{path}: variable '{name}' is missing")
         if ds[name].dims != dims:
-            raise StoreError(f"{path}: variable '{name}' has dimensions {ds[name].dims}, "
-                             f"expected {dims}")
+            raise StoreError(f"{path}: variable '{name}' has dimensions {ds[name].dims}, expected {dims}")
         if ds[name].dtype.kind != kind:
             raise StoreError(f"{path}: variable '{name}' has dtype {ds[name].dtype}")
     for name in ("done", "failed"):

@@ -19,8 +19,10 @@ from .store import GRID_DIMS, INT_FILL, NOT_ESTIMABLE, _expected_vars, _open_che
 def _label(ds: xr.Dataset, idx: tuple[int, ...]) -> str:
     """A system for a message: its grid index and coordinates."""
     i, j, k, d, q = idx
-    return (f"system {tuple(idx)} (span {float(ds.span[i]):g} m, frequency {j}, mass {k}, "
-            f"damping {ds.damping.values[d]}, quality {float(ds.quality[q]):g})")
+    return (
+        f"system {tuple(idx)} (span {float(ds.span[i]):g} m, frequency {j}, mass {k}, "
+        f"damping {ds.damping.values[d]}, quality {float(ds.quality[q]):g})"
+    )
 
 
 def _bad_values(name: str, vals: np.ndarray) -> list[str]:
@@ -34,8 +36,7 @@ def _bad_values(name: str, vals: np.ndarray) -> list[str]:
         out = []
         n_fill = int((vals == INT_FILL).sum())
         if n_fill:
-            out.append(f"{n_fill} missing values (fill value {INT_FILL}: never written or chunk "
-                       "lost)")
+            out.append(f"{n_fill} missing values (fill value {INT_FILL}: never written or chunk lost)")
         n_neg = int(((vals < 0) & (vals != INT_FILL) & (vals != NOT_ESTIMABLE)).sum())
         if n_neg:
             out.append(f"{n_neg} negative values")
@@ -82,11 +83,11 @@ def verify_store(path: str | Path) -> dict:
                 vals = whole[idx]
             else:
                 try:
-                    vals = np.asarray(ds[name].isel(dict(zip(GRID_DIMS, idx, strict=True)))
-                                      .values)
+                    vals = np.asarray(ds[name].isel(dict(zip(GRID_DIMS, idx, strict=True))).values)
                 except Exception as exc:  # noqa: BLE001 - zarr and codecs raise many types
-                    problems.append(f"{_label(ds, idx)}: {name} cannot be read, its chunk is "
-                                    f"damaged ({_why(exc)})")
+                    problems.append(
+                        f"{_label(ds, idx)}: {name} cannot be read, its chunk is damaged ({_why(exc)})"
+                    )
                     continue
             problems += [f"{_label(ds, idx)}: {name} {p}" for p in _bad_values(name, vals)]
     return {"checked": len(indices), "total": int(done.size), "problems": problems}
@@ -107,8 +108,13 @@ def study_status(path: str | Path) -> dict:
     n_done, total = int(done.sum()), int(done.size)
     timed = secs[(done == 1) & np.isfinite(secs)]
     mean = float(timed.mean()) if timed.size else float("nan")
-    return {"done": n_done, "remaining": total - n_done, "total": total, "failed": failed,
-            "complete": bool(done.all()),
-            "mean_seconds_per_system": mean,
-            "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan"),
-            "with_warnings": int(sum(1 for w in np.ravel(notes) if w not in ("", "[]")))}
+    return {
+        "done": n_done,
+        "remaining": total - n_done,
+        "total": total,
+        "failed": failed,
+        "complete": bool(done.all()),
+        "mean_seconds_per_system": mean,
+        "eta_seconds_one_worker": mean * (total - n_done) if n_done else float("nan"),
+        "with_warnings": int(sum(1 for w in np.ravel(notes) if w not in ("", "[]"))),
+    }
