@@ -31,8 +31,8 @@ def timed(cmd: list[str], env: dict | None = None) -> float:
 
 
 def breakdown(outdir: Path) -> dict[str, float]:
-    from railbridge.cli import _write_outputs
     from railbridge.config import build_run, load_config
+    from railbridge.outputs import write_run
     from railbridge.simulate import simulate
 
     t = {}
@@ -45,8 +45,15 @@ def breakdown(outdir: Path) -> dict[str, float]:
     t["simulation"] = time.perf_counter() - t0
     st, an = cfg.statistics, cfg.analysis
     t0 = time.perf_counter()
-    _write_outputs(
-        ds, cfg.resolved(), outdir, st.pf, st.resamples, st.acceleration_limit, st.significance, an.seed
+    write_run(
+        ds,
+        cfg.resolved(),
+        outdir,
+        pf=st.pf,
+        resamples=st.resamples,
+        acceleration_limit=st.acceleration_limit,
+        significance=st.significance,
+        seed=an.seed,
     )
     t["statistics, bootstrap, fits, figures, writing"] = time.perf_counter() - t0
     return t
