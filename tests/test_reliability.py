@@ -534,3 +534,32 @@ def test_units_in_messages_come_from_the_field(tmp_path):
     )
     code, text = main("trains", "show", tmp_path / "t.toml")
     assert code == 2 and one_error_line(text).endswith("[N s/m]")
+
+
+def test_two_real_runs_into_one_folder(tmp_path):
+    # A real second process, not a planted lock file: the first run (about 10 s: a fine
+    # user time step) holds the lock from before its first time step; the second, started
+    # meanwhile, is refused in one line; the first still finishes and its results stand.
+    (tmp_path / "c.toml").write_text("[analysis]\nspeeds = [10, 11]\nprofiles = 50\ntime_step = 5e-5\n")
+    exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
+    out = str(tmp_path / "o")
+    first = subprocess.Popen(
+        [exe, "run", str(tmp_path / "c.toml"), "-o", out],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    import time
+
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "o.lock").exists():
+        assert first.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    second = subprocess.run(
+        [exe, "run", str(tmp_path / "c.toml"), "-o", out], capture_output=True, text=True, timeout=120
+    )
+    assert first.poll() is None, "the first run ended before the second was refused"
+    assert second.returncode == 2
+    assert "another railbridge run" in one_error_line(second.stderr)
+    assert first.wait(timeout=300) == 0, first.stderr.read()
+    assert strict_json(tmp_path / "o" / "summary.json")["profiles"] == 50
