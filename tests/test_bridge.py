@@ -42,5 +42,5 @@ def test_mode_shapes_vanish_off_the_bridge():
 @pytest.mark.parametrize("kw", [dict(span=-1.0), dict(mass=0.0), dict(damping=1.0), dict(modes=0)])
 def test_bad_bridge_rejected(kw):
     args = dict(span=30.0, mass=1e6, frequency=3.0, damping=0.01, modes=5) | kw
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=f"bridge {next(iter(kw))}"):  # names the argument
         Bridge(**args)

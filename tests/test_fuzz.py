@@ -179,8 +179,8 @@ def test_fuzz_train_file(tmp_path_factory, doc):
     _one_line_exit_2(res)
     try:
         load_train(f)
-    except InputError as exc:
-        assert "\n" not in str(exc)
+    except InputError as exc:  # either outcome is fine; a rejection must be one line
+        assert "\n" not in str(exc)  # noqa: PT017
 
 
 @SETTINGS
@@ -190,8 +190,8 @@ def test_fuzz_study_file(tmp_path_factory, doc):
     f.write_text(_text(doc))
     try:
         spec = load_study(f)
-    except InputError as exc:
-        assert "\n" not in str(exc) and str(exc)
+    except InputError as exc:  # either outcome is fine; a rejection must be one line
+        assert "\n" not in str(exc) and str(exc)  # noqa: PT017
         return
     assert spec.n_systems >= 1 and all(v > 0 for v in spec.speeds)
 

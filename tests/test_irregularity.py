@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import numpy as np
@@ -60,7 +61,7 @@ def test_derivatives_consistent():
 
 def test_fra_classes_ordered():
     stds = [math.sqrt(fra_spectrum(c).variance()) for c in range(1, 7)]
-    assert all(a > b for a, b in zip(stds, stds[1:], strict=False))
+    assert all(a > b for a, b in itertools.pairwise(stds))
     with pytest.raises(InputError):
         fra_spectrum(7)
 

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -322,7 +323,7 @@ def test_unexpected_error_is_one_line_and_a_log(tmp_path):
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "internal error" in lines[0] and "Traceback" not in res.stderr
     log = lines[0].split("the traceback is in ")[1].split(";")[0]
-    assert "ZeroDivisionError" in open(log).read()
+    assert "ZeroDivisionError" in Path(log).read_text()
     os.unlink(log)
 
 

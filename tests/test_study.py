@@ -109,7 +109,7 @@ def test_sigkill_and_resume_gives_identical_store(tmp_path):
                 try:
                     if 1 <= int(_load(killed).done.sum()) < 6:
                         break
-                except Exception:  # noqa: BLE001 - store still being created
+                except Exception:  # noqa: BLE001 - the store is being written; poll again
                     pass
         else:
             pytest.fail("the study did not make progress")

@@ -321,7 +321,7 @@ def test_tampered_store_is_a_one_line_value_error_everywhere(store, case):
         lambda p: check_store(p, load=True),
         lambda p: run_study(SPEC, p, workers=1),
     ):
-        with pytest.raises(ValueError) as exc:
+        with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
             fn(store)
         _assert_one_line(exc, store, needle)
     assert not study._lock_path(store).exists()  # the refused run left no lock

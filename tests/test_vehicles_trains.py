@@ -146,6 +146,6 @@ def test_modal_damping_ratios():
     # A single sprung mass: zeta = c / (2 sqrt(k m)) exactly.
     from railbridge.vehicles import SprungMass
 
-    ((name, f, z),) = natural_frequencies(SprungMass(5.0, 2.5, 1000.0, 4e5, 2000.0))
+    ((_name, f, z),) = natural_frequencies(SprungMass(5.0, 2.5, 1000.0, 4e5, 2000.0))
     assert f == pytest.approx(np.sqrt(4e5 / 1000) / (2 * np.pi))
     assert z == pytest.approx(2000.0 / (2 * np.sqrt(4e5 * 1000)))

@@ -13,10 +13,10 @@ try:
 except PackageNotFoundError:  # pragma: no cover
     __version__ = "0.0.0"
 
-from .bridge import Bridge  # noqa: E402
-from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles  # noqa: E402
-from .simulate import simulate, time_history  # noqa: E402
-from .trains import Train, get_train, load_train  # noqa: E402
+from .bridge import Bridge
+from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles
+from .simulate import simulate, time_history
+from .trains import Train, get_train, load_train
 
 __all__ = [
     "Bridge",

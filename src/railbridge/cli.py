@@ -820,7 +820,7 @@ def _click_kind(exc: BaseException) -> str | None:
     return None
 
 
-def _sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+def _sigterm(signum, frame) -> None:  # the signal handler signature; neither is used
     # SystemExit unwinds through every ``finally``: scratch folders and locks are removed.
     raise SystemExit(143)
 
