@@ -255,7 +255,7 @@ def test_parabola_refinement_of_a_sampled_sine():
 @pytest.mark.slow
 @pytest.mark.parametrize("span", [10.0, 15.0, 20.0, 30.0])
 def test_whole_accuracy_grid(railjet, span):
-    """Speed II's accuracy target on its whole grid (slow: ``pytest -m slow``, about 10 min
+    """Speed II's accuracy target on its whole grid (slow: ``pytest -m slow``, 1-2 min
     per span on 2 cores): spans x the EN 1991-2 frequency bounds x 20-90 m/s x 20 poor-rail
     profiles, every single peak within 0.5 % of Newmark at a quarter of its former step."""
     from railbridge.bridge import Bridge
