@@ -34,6 +34,8 @@ class ConfigWarning(UserWarning):
 def _speed_list(v: Any) -> Any:
     """A speed list is always those speeds: sorted and without duplicates (with a warning).
 
+    Runs after the speeds themselves are validated, so only an accepted list warns.
+
     A list of three numbers used to mean ``[start, stop, step]``; a range is now only
     the table ``{start, stop, step}``, so a list can never be misread.
     """
@@ -159,7 +161,7 @@ class AnalysisConfig(_Strict):
     )
     points: Annotated[int, Field(ge=3, le=10001), Unit("count")] = DEFAULTS.points
 
-    @field_validator("speeds", mode="before")
+    @field_validator("speeds", mode="after")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
         return _speed_list(v)
@@ -475,7 +477,7 @@ class StudyAnalysisConfig(_Strict):
     free_vibration: Annotated[NonNeg | None, Unit("s")] = None
     points: Annotated[Annotated[int, Field(ge=3, le=10001)] | None, Unit("count")] = None
 
-    @field_validator("speeds", mode="before")
+    @field_validator("speeds", mode="after")
     @classmethod
     def _speeds(cls, v: Any) -> Any:
         return _speed_list(v)
