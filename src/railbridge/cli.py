@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -97,69 +98,67 @@ def run(
             _check_history(history, history_profiles, cfg)
         except InputError as exc:
             _fail(str(exc.located(config)))
-    try:
-        lock = output_lock(outdir)
-        lock.__enter__()
-    except StoreLockedError as exc:
-        why = str(exc).split(": ", 1)[-1].replace("another run", "another railbridge run")
-        _fail(f"-o {outdir}: {why.replace('this store', 'this folder')}")
-    notes = _warn_lines(caught)
-    for note in notes:
-        err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
-    resolved = cfg.resolved()
-    an, st = cfg.analysis, cfg.statistics
-    auto = isinstance(profiles, Spectrum)
-    n_prof = "auto" if auto else profiles.n_profiles if profiles is not None else 0
-    console.print(
-        f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
-        f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
-        f"{len(speeds)} speeds x {n_prof} profiles + reference "
-        f"(estimated {_estimate_text(cost)})"
-    )
-    try:
-        check_outdir(outdir, overwrite)  # again: another run may have finished meanwhile
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", RailbridgeWarning)
-            ds = _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers)
-            histories = (
-                _histories(
-                    bridge,
-                    train,
-                    profiles,
-                    history,
-                    history_profiles,
-                    kwargs,
-                    an.seed,
-                    cfg.irregularity.harmonics,
-                )
-                if history
-                else None
-            )
-        for note in _warn_lines(caught):
-            if note not in notes:
-                err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
-                notes.append(note)
-        ds, info = write_run(
-            ds,
-            resolved,
-            outdir,
-            pf=st.pf,
-            resamples=st.resamples,
-            acceleration_limit=st.acceleration_limit,
-            significance=st.significance,
-            seed=an.seed,
-            histories=histories,
-            notes=notes,
+    with contextlib.ExitStack() as held:  # the folder's lock, released however the run ends
+        try:
+            held.enter_context(output_lock(outdir))
+        except StoreLockedError as exc:
+            why = str(exc).split(": ", 1)[-1].replace("another run", "another railbridge run")
+            _fail(f"-o {outdir}: {why.replace('this store', 'this folder')}")
+        notes = _warn_lines(caught)
+        for note in notes:
+            err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
+        resolved = cfg.resolved()
+        an, st = cfg.analysis, cfg.statistics
+        auto = isinstance(profiles, Spectrum)
+        n_prof = "auto" if auto else profiles.n_profiles if profiles is not None else 0
+        console.print(
+            f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
+            f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
+            f"{len(speeds)} speeds x {n_prof} profiles + reference "
+            f"(estimated {_estimate_text(cost)})"
         )
-    except NumericalError as exc:
-        hints = plausibility(bridge, train, speeds) + [n for n in notes if "amplitude" in n]
-        _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
-    except InputError as exc:
-        _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
-    except OSError as exc:
-        _fail(f"-o {outdir}: cannot write the results ({exc.strerror or exc})")
-    finally:
-        lock.__exit__(None, None, None)
+        try:
+            check_outdir(outdir, overwrite)  # again: another run may have finished meanwhile
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", RailbridgeWarning)
+                ds = _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers)
+                histories = (
+                    _histories(
+                        bridge,
+                        train,
+                        profiles,
+                        history,
+                        history_profiles,
+                        kwargs,
+                        an.seed,
+                        cfg.irregularity.harmonics,
+                    )
+                    if history
+                    else None
+                )
+            for note in _warn_lines(caught):
+                if note not in notes:
+                    err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
+                    notes.append(note)
+            ds, info = write_run(
+                ds,
+                resolved,
+                outdir,
+                pf=st.pf,
+                resamples=st.resamples,
+                acceleration_limit=st.acceleration_limit,
+                significance=st.significance,
+                seed=an.seed,
+                histories=histories,
+                notes=notes,
+            )
+        except NumericalError as exc:
+            hints = plausibility(bridge, train, speeds) + [n for n in notes if "amplitude" in n]
+            _fail(str(exc) + (f" (implausible input: {'; '.join(hints)})" if hints else ""))
+        except InputError as exc:
+            _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
+        except OSError as exc:
+            _fail(f"-o {outdir}: cannot write the results ({exc.strerror or exc})")
     for note in info["warnings"]:
         if note not in notes:
             err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)

@@ -19,8 +19,6 @@ import math
 import os
 import shutil
 import tempfile
-import threading
-import time
 import uuid
 import warnings
 from collections.abc import Iterator
@@ -81,28 +79,11 @@ def check_outdir(outdir: Path, overwrite: bool) -> None:
 @contextlib.contextmanager
 def output_lock(outdir: Path) -> Iterator[Path]:
     """Hold ``OUTDIR.lock`` while a run computes and writes (StoreLockedError if taken)."""
-    from .study import HEARTBEAT_SECONDS, acquire_lock
+    from .study import held_lock
 
     outdir.resolve().parent.mkdir(parents=True, exist_ok=True)
-    lock = acquire_lock(outdir)
-    stop = threading.Event()
-
-    def beat() -> None:  # a long run stays visibly alive to a run on another host
-        while not stop.wait(HEARTBEAT_SECONDS):
-            try:
-                data = json.loads(lock.read_text())
-                data["heartbeat"] = time.time()
-                lock.write_text(json.dumps(data))
-            except (OSError, ValueError):
-                return
-
-    thread = threading.Thread(target=beat, daemon=True)
-    thread.start()
-    try:
+    with held_lock(outdir) as lock:  # the heartbeat keeps a long run alive to other hosts
         yield lock
-    finally:
-        stop.set()
-        lock.unlink(missing_ok=True)
 
 
 def run_id_of(ds: xr.Dataset) -> str | None:

@@ -39,6 +39,7 @@ from .locks import STALE_LOCK_SECONDS as STALE_LOCK_SECONDS
 from .locks import StoreLockedError
 from .locks import _lock_path as _lock_path
 from .locks import acquire_lock as acquire_lock
+from .locks import held_lock as held_lock
 from .planning import format_seconds as format_seconds
 from .planning import plan
 from .planning import system_steps as system_steps

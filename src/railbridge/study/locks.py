@@ -8,9 +8,12 @@ is stale and taken over.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 
@@ -79,3 +82,17 @@ def _heartbeat(lock: Path, stop) -> None:
             lock.write_text(json.dumps(data))
         except (OSError, ValueError):
             return
+
+
+@contextlib.contextmanager
+def held_lock(path: Path) -> Iterator[Path]:
+    """Hold ``<path>.lock`` (:func:`acquire_lock`) with its heartbeat running; release it
+    however the block ends. Used by study runs and by ``railbridge run`` for its folder."""
+    lock = acquire_lock(path)
+    stop = threading.Event()
+    threading.Thread(target=_heartbeat, args=(lock, stop), daemon=True).start()
+    try:
+        yield lock
+    finally:
+        stop.set()
+        lock.unlink(missing_ok=True)

@@ -22,7 +22,7 @@ from ..irregularity import german_spectrum, harmonic_profiles
 from ..simulate import simulate
 from ..statistics import analyse
 from ..trains import get_train
-from .locks import _heartbeat, acquire_lock
+from .locks import held_lock
 from .spec import StudySpec, System, _count, systems
 from .store import (
     _PEAK_VARS,
@@ -190,7 +190,6 @@ def run_study(
     StoreLockedError
         Another live run holds the store's lock.
     """
-    import threading
 
     # Bad arguments are refused before the lock, the store or a cluster is touched.
     if not isinstance(spec, StudySpec):
@@ -201,15 +200,8 @@ def run_study(
     if workers is not None:
         workers = _count(workers, "workers", 1)
     path = Path(path)
-    lock = acquire_lock(path)
-    stop = threading.Event()
-    beat = threading.Thread(target=_heartbeat, args=(lock, stop), daemon=True)
-    beat.start()
-    try:
+    with held_lock(path):
         return _run_locked(spec, path, workers, scheduler, task_systems, progress)
-    finally:
-        stop.set()
-        lock.unlink(missing_ok=True)
 
 
 def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
