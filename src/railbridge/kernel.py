@@ -2,36 +2,44 @@
 
 The kernel solves the same equations as :func:`railbridge.system.integrate_numpy`,
 organised for speed. All profiles (and the perfect-rail reference) are integrated
-together: every state array has the profile as its last, contiguous axis, so each
-operation is a scalar coefficient times a vector over profiles. The equation numbers
-below are those of ``docs/model.md``.
+together: every state array has the profile as its last, contiguous axis. The equation
+numbers below are those of ``docs/model.md``.
 
-One time step is a sequence of small compiled stages:
+A (sub-)step has two parts. The **operator** does not depend on the rail profile: where
+the axles are, the mode shapes there, the condensed matrix ``S^`` and its LU factors are
+built once per step (``build_operator``). The **profile stages** then apply it to every
+profile:
 
 =====================  =========  ==========================================================
 stage                  equations  arrays (symbol in docs/model.md)
 =====================  =========  ==========================================================
-``predict_modes``      (M9)       ``q_pred`` = q~, ``dq_pred`` = q'~; ``b_b`` = -C_b q'~ - K_b q~;
-                                  ``s_bb`` = M_b + Gamma C_b + Beta K_b (diagonal part)
+*operator, once per step*
+``axle_geometry``      (M5)       ``on``: axle on the bridge at the step's midpoint; rail cell
+                                  and weights; ``phi``, ``dphi``, ``ddphi`` at the axle
+``diagonal_operator``  (M10)      ``s_bb`` = M_b + Gamma C_b + Beta K_b (diagonal)
+``add_axle_operator``  (M8a-e)    one axle's terms of ``s_bb``, ``s_bv``, ``s_vb``
+``condense_operator``  (M12)      ``x`` = X = D^-1 S_vb;  ``s_bb`` -= S_bv X
+``factorize``          (M13)      LU of S^ with partial pivoting (``lower``, ``pivot``)
+*profile stages*
+``predict_modes``      (M9-M10)   ``q_pred`` = q~, ``dq_pred`` = q'~; ``b_b`` = -C_b q'~ - K_b q~
 ``predict_vehicle``    (M9-M10)   ``y_pred`` = y0~, ``dy_pred`` = y0'~;
                                   ``b_v`` = -C00 y0'~ - K00 y0~
 ``wheel_input``        (M5)       ``yw`` = phi . q~ + r, ``dyw`` = phi . q'~ + v phi' . q~ + v r'
-                                  at one axle; ``phi``, ``dphi``, ``ddphi`` there
-``add_axle``           (M4, M8)   one axle's terms of ``b_v`` (M8e, M8g), ``b_b`` (the force R
-                                  of M4 at the predicted state), ``s_bb`` (M8a-c), ``s_bv``
-                                  (M8d), ``s_vb`` (M8e)
-``condense_vehicle``   (M12)      ``g`` = D^-1 b_v, ``x`` = X = D^-1 S_vb;
-                                  ``s_bb`` -= S_bv X, ``b_b`` -= S_bv g
-``solve_modes``        (M13)      S^ q'' = b^ (LU with partial pivoting, once for all profiles)
+``add_axle_rows``      (M8e, M8g) one axle's terms of ``b_v``
+``add_axle_force``     (M4)       the axle force R at the predicted state into ``b_b``
+``condense_rhs``       (M12)      ``g`` = D^-1 b_v;  ``b_b`` -= S_bv g
+``solve_modes``        (M13)      S^ q'' = b^ with the factors of ``factorize``
 ``correct_vehicle``    (M13, M11) y0'' = g - X q''; y0 = y0~ + dt^2/4 y0'', y0' = y0'~ + dt/2 y0''
 ``correct_modes``      (M11)      q = q~ + beta q'', q' = q'~ + gamma q''
 ``update_peaks``       (M15-M16,  running max |w| and |w''| over the points, searched only for
                        M20)       profiles whose bound B exceeds their running peak, refined
                                   between samples by a parabola (``parabola_peak``)
+*per run*
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
-``substep``            (M19)      all the stages above for one (sub-)step; a step containing
-                                  support crossings is split there (``modes_for_step``,
-                                  ``vehicles_for_step`` set that sub-step's coefficients)
+``substep``            (M19)      the operator and the profile stages for one (sub-)step; a
+                                  step containing support crossings is split there
+                                  (``modes_for_step``, ``vehicles_for_step`` set that
+                                  sub-step's ``Coefficients``)
 ``record``             --         modal history (optional)
 =====================  =========  ==========================================================
 
@@ -45,6 +53,14 @@ are computed once per step length. A vehicle whose last axle has left the bridge
 it and is dropped; a vehicle still on the approach is not integrated either: its
 stationary state there is known in closed form (:func:`railbridge.system.initial_state`)
 and it enters the integration at the step before its first axle reaches the bridge.
+
+Reference counts: a compiled call counts a reference to every array of its named tuples
+on entry and exit (about 9 ns each here), and numba prunes these pairs only in functions
+without an early exit or a top-level branch around array use. Per step and axle, such a
+stage cost more than the arithmetic of a few dozen profiles; so the stages called per
+axle or per vehicle are written without one, and the profile-independent work is done in
+a few calls per step (``build_operator``) rather than per axle (``benchmarks/bench_kernel.py``
+prints the fixed cost of a step).
 """
 
 from __future__ import annotations
@@ -72,16 +88,22 @@ __all__ = ["integrate"]
 
 
 class Modes(NamedTuple):
-    """The bridge modes and their integration coefficients (eqs. M1-M2, M9, M14)."""
+    """The bridge modes (eqs. M1-M2)."""
 
     span: float  # L [m]
     m: float  # modal mass mu L / 2 [kg]
     c: np.ndarray  # (N,) modal damping 2 zeta m omega_n [N s/m]
     k: np.ndarray  # (N,) modal stiffness m omega_n^2 [N/m]
     kappa: np.ndarray  # (N,) wavenumbers n pi / L [1/m]
+
+
+class Coefficients(NamedTuple):
+    """The coefficients of one step length (eqs. M9, M11, M12, M14)."""
+
     pred: np.ndarray  # (N, 2, 3) predictor rows P0, P1 acting on (q, q', q'')_n
     beta: np.ndarray  # (N,) q_{n+1} = q~ + beta q''_{n+1}
     gamma: np.ndarray  # (N,) q'_{n+1} = q'~ + gamma q''_{n+1}
+    d_inv: np.ndarray  # (V, n, n) D^-1, D = M00 + dt/2 C00 + dt^2/4 K00 [1/kg]
 
 
 class Vehicles(NamedTuple):
@@ -95,7 +117,6 @@ class Vehicles(NamedTuple):
     m00: np.ndarray  # (V, n, n) M00 [kg]
     c00: np.ndarray  # (V, n, n) C00 [N s/m]
     k00: np.ndarray  # (V, n, n) K00 [N/m]
-    d_inv: np.ndarray  # (V, n, n) D^-1, D = M00 + dt/2 C00 + dt^2/4 K00 [1/kg]
 
 
 class Axles(NamedTuple):
@@ -154,59 +175,213 @@ class Peaks(NamedTuple):
     last_crossing: np.ndarray  # (1,) the previous sample was at a support crossing
 
 
-class Work(NamedTuple):
-    """Scratch arrays of one step."""
+class Operator(NamedTuple):
+    """The profile-independent part of one (sub-)step."""
 
-    q_pred: np.ndarray  # (N, P) q~
-    dq_pred: np.ndarray  # (N, P) q'~
-    b_b: np.ndarray  # (N, P) modal right-hand side, then q''
-    s_bb: np.ndarray  # (N, N) condensed operator
-    y_pred: np.ndarray  # (n_int, P) y~
-    dy_pred: np.ndarray  # (n_int, P) y'~
-    b_v: np.ndarray  # (n_int, P) vehicle right-hand side
-    g: np.ndarray  # (n_int, P) D^-1 b_v
+    on: np.ndarray  # (A,) the axle acts on the bridge during the step
+    cell: np.ndarray  # (A,) its rail grid cell ...
+    w0: np.ndarray  # (A,) ... and the linear weights of the cell's two ends
+    w1: np.ndarray
+    phi: np.ndarray  # (A, N) mode shapes at the axle (if on)
+    dphi: np.ndarray  # (A, N)
+    ddphi: np.ndarray  # (A, N)
+    s_bb: np.ndarray  # (N, N) condensed operator S^, then its LU factors (U part)
+    lower: np.ndarray  # (N, N) the elimination multipliers (L part)
+    pivot: np.ndarray  # (N,) the row exchanged with each row
     s_bv: np.ndarray  # (V, N, n)
     s_vb: np.ndarray  # (V, n, N)
     x: np.ndarray  # (V, n, N) D^-1 S_vb
     touches: np.ndarray  # (V,) vehicle has an axle on the bridge this step
+
+
+class Work(NamedTuple):
+    """Per-profile scratch arrays of one step."""
+
+    q_pred: np.ndarray  # (N, P) q~
+    dq_pred: np.ndarray  # (N, P) q'~
+    b_b: np.ndarray  # (N, P) modal right-hand side, then q''
+    y_pred: np.ndarray  # (n_int, P) y~
+    dy_pred: np.ndarray  # (n_int, P) y'~
+    b_v: np.ndarray  # (n_int, P) vehicle right-hand side
+    g: np.ndarray  # (n_int, P) D^-1 b_v
     yw: np.ndarray  # (P,) wheel displacement predictor
     dyw: np.ndarray  # (P,) wheel velocity predictor
     e: np.ndarray  # (P,) axle force predictor
-    phi: np.ndarray  # (N,) mode shapes at the axle
-    dphi: np.ndarray  # (N,)
-    ddphi: np.ndarray  # (N,)
     bound: np.ndarray  # (2, P) peak bounds (deflection, acceleration)
 
 
 _jit = numba.njit(cache=True, nogil=True)
 # Stages are called only from compiled code: without the CPython wrapper (which
 # unboxes every field of every named tuple) each one compiles several times faster.
-# (numba's type hints do not list these two documented options of the jit decorators.)
+# (numba's type hints do not list these documented options of the jit decorators.)
 _stage = numba.njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
 
 
+# --- the operator -------------------------------------------------------------------------
+
+
 @_stage
-def predict_modes(md: Modes, st: State, wk: Work) -> None:
-    """Bridge predictors, right-hand side and diagonal operator (eqs. M9-M10)."""
-    N, P = st.q.shape
+def axle_geometry(
+    lo: int, hi: int, t: float, h: float, v: float, md: Modes, rl: Rail, ax: Axles, op: Operator
+) -> None:
+    """Where the axles ``lo <= i < hi`` are at the end of the (sub-)step ``t - h -> t``:
+    their rail cells, the mode shapes there, and whether each acts on the bridge (is on it
+    at the step's midpoint)."""
+    for i in range(lo, hi):
+        xi = ax.x0[i] + v * t
+        x_mid = xi - 0.5 * v * h
+        op.on[i] = (x_mid >= 0.0) & (x_mid <= md.span)
+        s = (xi - rl.x_start) / rl.h
+        gi = min(max(int(math.floor(s)), 0), rl.data.shape[1] - 2)
+        w1 = s - gi
+        op.cell[i] = gi
+        op.w0[i] = 1.0 - w1
+        op.w1[i] = w1
+        for n in range(md.kappa.shape[0]):
+            kn = md.kappa[n]
+            sn = math.sin(kn * xi)
+            op.phi[i, n] = sn
+            op.dphi[i, n] = kn * math.cos(kn * xi)
+            op.ddphi[i, n] = -kn * kn * sn
+
+
+@_stage
+def diagonal_operator(md: Modes, cf: Coefficients, op: Operator) -> None:
+    """The bare modes' part of ``S = M + Gamma C + Beta K`` (eq. M10)."""
+    N = md.kappa.shape[0]
     for n in range(N):
-        p0, p1 = md.pred[n, 0], md.pred[n, 1]
+        for m in range(N):
+            op.s_bb[n, m] = 0.0
+        op.s_bb[n, n] = md.m + cf.gamma[n] * md.c[n] + cf.beta[n] * md.k[n]
+
+
+@_stage
+def add_axle_operator(
+    i: int, j: int, v: float, dt: float, md: Modes, cf: Coefficients, vh: Vehicles, ax: Axles, op: Operator
+) -> None:
+    """Profile-independent blocks of S = M + gamma C + beta K of one axle on the bridge
+    (M8a-M8e); the vehicle DOFs use Newmark (gamma = dt/2, beta = dt^2/4)."""
+    nj = vh.n_int[j]
+    N = md.kappa.shape[0]
+    mw, kww, cww = ax.mw[i], ax.kww[i], ax.cww[i]
+    vv = v * v
+    for n in range(N):
+        for m in range(N):
+            op.s_bb[n, m] += op.phi[i, n] * (
+                mw * op.phi[i, m]
+                + cf.gamma[m] * (2.0 * v * mw * op.dphi[i, m] + cww * op.phi[i, m])
+                + cf.beta[m] * (mw * vv * op.ddphi[i, m] + cww * v * op.dphi[i, m] + kww * op.phi[i, m])
+            )
+    for a in range(nj):
+        ca, ka = ax.c0w[i, a], ax.k0w[i, a]
+        c = 0.5 * dt * ca + 0.25 * dt * dt * ka
+        if c != 0.0:
+            for n in range(N):
+                op.s_bv[j, n, a] += op.phi[i, n] * c
+        for n in range(N):
+            op.s_vb[j, a, n] += cf.gamma[n] * ca * op.phi[i, n] + cf.beta[n] * (
+                ka * op.phi[i, n] + ca * v * op.dphi[i, n]
+            )
+
+
+@_stage
+def condense_operator(j: int, cf: Coefficients, vh: Vehicles, op: Operator) -> None:
+    """Schur complement of one vehicle's operator onto the modes (eq. M12)."""
+    nj = vh.n_int[j]
+    N = op.s_bb.shape[0]
+    for a in range(nj):
+        for n in range(N):
+            acc = 0.0
+            for c in range(nj):
+                acc += cf.d_inv[j, a, c] * op.s_vb[j, c, n]
+            op.x[j, a, n] = acc
+    for n in range(N):
+        for m in range(N):
+            acc = 0.0
+            for a in range(nj):
+                acc += op.s_bv[j, n, a] * op.x[j, a, m]
+            op.s_bb[n, m] -= acc
+
+
+@_stage
+def factorize(op: Operator) -> None:
+    """LU factors of ``S^`` with partial pivoting (eq. M13), once for all profiles."""
+    a = op.s_bb
+    N = a.shape[0]
+    for c in range(N):
+        best = c
+        for r in range(c + 1, N):
+            if abs(a[r, c]) > abs(a[best, c]):
+                best = r
+        op.pivot[c] = best
+        if best != c:
+            for m in range(N):
+                a[c, m], a[best, m] = a[best, m], a[c, m]
+        for r in range(c + 1, N):
+            f = a[r, c] / a[c, c]
+            op.lower[r, c] = f
+            for m in range(c, N):
+                a[r, m] -= f * a[c, m]
+
+
+@_stage
+def build_operator(
+    t: float,
+    h: float,
+    v: float,
+    first: int,
+    last: int,
+    md: Modes,
+    cf: Coefficients,
+    vh: Vehicles,
+    ax: Axles,
+    rl: Rail,
+    op: Operator,
+) -> None:
+    """The profile-independent part of the (sub-)step ``t - h -> t``."""
+    diagonal_operator(md, cf, op)
+    if last > first:
+        axle_geometry(vh.axle_lo[first], vh.axle_hi[last - 1], t, h, v, md, rl, ax, op)
+    for j in range(first, last):
+        op.touches[j] = False
+        for n in range(op.s_bv.shape[1]):
+            for a in range(op.s_bv.shape[2]):
+                op.s_bv[j, n, a] = 0.0
+                op.s_vb[j, a, n] = 0.0
+        for i in range(vh.axle_lo[j], vh.axle_hi[j]):
+            if op.on[i]:
+                op.touches[j] = True
+                add_axle_operator(i, j, v, h, md, cf, vh, ax, op)
+    for j in range(first, last):
+        if op.touches[j]:
+            condense_operator(j, cf, vh, op)
+    factorize(op)
+
+
+# --- the profile stages -------------------------------------------------------------------
+
+
+@_stage
+def predict_modes(md: Modes, cf: Coefficients, st: State, wk: Work) -> None:
+    """Bridge predictors and right-hand side (eqs. M9-M10)."""
+    P = wk.b_b.shape[1]
+    for n in range(st.q.shape[0]):
+        p00, p01, p02 = cf.pred[n, 0, 0], cf.pred[n, 0, 1], cf.pred[n, 0, 2]
+        p10, p11, p12 = cf.pred[n, 1, 0], cf.pred[n, 1, 1], cf.pred[n, 1, 2]
+        cn, kn = md.c[n], md.k[n]
         for p in range(P):
-            qt = p0[0] * st.q[n, p] + p0[1] * st.dq[n, p] + p0[2] * st.ddq[n, p]
-            dqt = p1[0] * st.q[n, p] + p1[1] * st.dq[n, p] + p1[2] * st.ddq[n, p]
+            qt = p00 * st.q[n, p] + p01 * st.dq[n, p] + p02 * st.ddq[n, p]
+            dqt = p10 * st.q[n, p] + p11 * st.dq[n, p] + p12 * st.ddq[n, p]
             wk.q_pred[n, p] = qt
             wk.dq_pred[n, p] = dqt
-            wk.b_b[n, p] = -md.c[n] * dqt - md.k[n] * qt
-        for m in range(N):
-            wk.s_bb[n, m] = 0.0
-        wk.s_bb[n, n] = md.m + md.gamma[n] * md.c[n] + md.beta[n] * md.k[n]
+            wk.b_b[n, p] = -cn * dqt - kn * qt
 
 
 @_stage
-def predict_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
+def predict_vehicle(j: int, dt: float, vh: Vehicles, st: State, wk: Work) -> None:
     """Newmark predictors of one vehicle and ``b_v = -C00 y'~ - K00 y~`` (eqs. M9-M10)."""
+    P = wk.b_b.shape[1]
     nj, o = vh.n_int[j], vh.offset[j]
-    P = st.y.shape[1]
     half, quarter = 0.5 * dt, 0.25 * dt * dt
     for a in range(nj):
         for p in range(P):
@@ -220,85 +395,61 @@ def predict_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> Non
             if kc != 0.0 or cc != 0.0:
                 for p in range(P):
                     wk.b_v[o + a, p] -= cc * wk.dy_pred[o + c, p] + kc * wk.y_pred[o + c, p]
-        for n in range(wk.s_bv.shape[1]):
-            wk.s_bv[j, n, a] = 0.0
-            wk.s_vb[j, a, n] = 0.0
-    wk.touches[j] = False
 
 
 @_stage
-def rail_cell(rl: Rail, xi: float) -> tuple[int, float, float]:
-    """Grid cell and linear weights of position ``xi`` [m]."""
-    s = (xi - rl.x_start) / rl.h
-    gi = int(math.floor(s))
-    gi = min(max(gi, 0), rl.data.shape[1] - 2)
-    w1 = s - gi
-    return gi, 1.0 - w1, w1
-
-
-@_stage
-def wheel_input(xi: float, on: bool, v: float, md: Modes, rl: Rail, wk: Work) -> tuple[int, float, float]:
-    """Wheel predictors ``yw~``, ``yw'~`` at position ``xi`` (eq. M5); mode shapes if on."""
-    gi, w0, w1 = rail_cell(rl, xi)
+def wheel_input(i: int, v: float, op: Operator, rl: Rail, wk: Work) -> None:
+    """Wheel predictors ``yw~``, ``yw'~`` of axle i (eq. M5)."""
+    P = wk.b_b.shape[1]
+    gi, w0, w1 = op.cell[i], op.w0[i], op.w1[i]
     d = rl.data
-    P = wk.yw.shape[0]
     for p in range(P):
         wk.yw[p] = w0 * d[0, gi, p] + w1 * d[0, gi + 1, p]
         wk.dyw[p] = v * (w0 * d[1, gi, p] + w1 * d[1, gi + 1, p])
-    if on:
-        N = md.kappa.shape[0]
-        for n in range(N):
-            kn = md.kappa[n]
-            sn = math.sin(kn * xi)
-            wk.phi[n] = sn
-            wk.dphi[n] = kn * math.cos(kn * xi)
-            wk.ddphi[n] = -kn * kn * sn
-        for n in range(N):
-            ph, vdph = wk.phi[n], v * wk.dphi[n]
+    if op.on[i]:
+        for n in range(op.phi.shape[1]):
+            ph, vdph = op.phi[i, n], v * op.dphi[i, n]
             for p in range(P):
                 wk.yw[p] += ph * wk.q_pred[n, p]
                 wk.dyw[p] += ph * wk.dq_pred[n, p] + vdph * wk.q_pred[n, p]
-    return gi, w0, w1
 
 
 @_stage
-def add_axle(
-    i: int,
-    j: int,
-    on: bool,
-    cell: tuple[int, float, float],
-    v: float,
-    dt: float,
-    md: Modes,
-    vh: Vehicles,
-    ax: Axles,
-    rl: Rail,
-    wk: Work,
-) -> None:
-    """One axle's terms of the coupled system (eqs. M4, M8), with the wheel predictors in ``wk``."""
+def add_axle_rows(i: int, j: int, vh: Vehicles, ax: Axles, wk: Work) -> None:
+    """Vehicle rows of one axle: ``f_v - K_vb q~ - C_vb q'~`` through the wheel (M8g, M8e)."""
+    P = wk.b_b.shape[1]
     nj, o = vh.n_int[j], vh.offset[j]
-    P = wk.yw.shape[0]
-    for a in range(nj):  # vehicle rows: f_v - K_vb q~ - C_vb q'~ through the wheel (M8g, M8e)
+    for a in range(nj):
         kc, cc = ax.k0w[i, a], ax.c0w[i, a]
         if kc != 0.0 or cc != 0.0:
             for p in range(P):
                 wk.b_v[o + a, p] -= kc * wk.yw[p] + cc * wk.dyw[p]
-    if not on:
-        return
-    wk.touches[j] = True
-    gi, w0, w1 = cell
+
+
+@_stage
+def add_axle_force(
+    i: int, j: int, v: float, vh: Vehicles, ax: Axles, op: Operator, rl: Rail, wk: Work
+) -> None:
+    """The force R of an axle on the bridge (M4) at the predicted state, without the q''
+    terms, into the modal right-hand side."""
+    P = wk.b_b.shape[1]
+    nj, o = vh.n_int[j], vh.offset[j]
+    gi, w0, w1 = op.cell[i], op.w0[i], op.w1[i]
     mw, kww, cww = ax.mw[i], ax.kww[i], ax.cww[i]
-    d2 = rl.data[2]
-    N = md.kappa.shape[0]
+    N = op.phi.shape[1]
     vv = v * v
-    for p in range(P):  # the axle force R (M4) at the predicted state, without the q'' terms
+    load = ax.load[i]
+    for p in range(P):
         wk.e[p] = (
-            ax.load[i] - kww * wk.yw[p] - cww * wk.dyw[p] - mw * vv * (w0 * d2[gi, p] + w1 * d2[gi + 1, p])
+            load
+            - kww * wk.yw[p]
+            - cww * wk.dyw[p]
+            - mw * vv * (w0 * rl.data[2, gi, p] + w1 * rl.data[2, gi + 1, p])
         )
     if mw != 0.0:
         for n in range(N):
-            c1 = 2.0 * v * mw * wk.dphi[n]
-            c2 = mw * vv * wk.ddphi[n]
+            c1 = 2.0 * v * mw * op.dphi[i, n]
+            c2 = mw * vv * op.ddphi[i, n]
             for p in range(P):
                 wk.e[p] -= c1 * wk.dq_pred[n, p] + c2 * wk.q_pred[n, p]
     for a in range(nj):
@@ -307,85 +458,45 @@ def add_axle(
             for p in range(P):
                 wk.e[p] -= kc * wk.y_pred[o + a, p] + cc * wk.dy_pred[o + a, p]
     for n in range(N):
-        ph = wk.phi[n]
+        ph = op.phi[i, n]
         for p in range(P):
             wk.b_b[n, p] += ph * wk.e[p]
-    # Profile-independent blocks of S = M + gamma C + beta K (M8a-M8e); the vehicle
-    # DOFs use Newmark (gamma = dt/2, beta = dt^2/4).
-    for n in range(N):
-        for m in range(N):
-            wk.s_bb[n, m] += wk.phi[n] * (
-                mw * wk.phi[m]
-                + md.gamma[m] * (2.0 * v * mw * wk.dphi[m] + cww * wk.phi[m])
-                + md.beta[m] * (mw * vv * wk.ddphi[m] + cww * v * wk.dphi[m] + kww * wk.phi[m])
-            )
-    for a in range(nj):
-        ca, ka = ax.c0w[i, a], ax.k0w[i, a]
-        cf = 0.5 * dt * ca + 0.25 * dt * dt * ka
-        if cf != 0.0:
-            for n in range(N):
-                wk.s_bv[j, n, a] += wk.phi[n] * cf
-        for n in range(N):
-            wk.s_vb[j, a, n] += md.gamma[n] * ca * wk.phi[n] + md.beta[n] * (
-                ka * wk.phi[n] + ca * v * wk.dphi[n]
-            )
 
 
 @_stage
-def condense_vehicle(j: int, vh: Vehicles, wk: Work) -> None:
-    """Schur complement of one vehicle onto the modes (eq. M12)."""
+def condense_rhs(j: int, cf: Coefficients, vh: Vehicles, op: Operator, wk: Work) -> None:
+    """Schur complement of one vehicle's right-hand side onto the modes (eq. M12)."""
+    P = wk.b_b.shape[1]
     nj, o = vh.n_int[j], vh.offset[j]
-    N, P = wk.b_b.shape
     for a in range(nj):
         for p in range(P):
             wk.g[o + a, p] = 0.0
         for c in range(nj):
-            d = vh.d_inv[j, a, c]
+            d = cf.d_inv[j, a, c]
             for p in range(P):
                 wk.g[o + a, p] += d * wk.b_v[o + c, p]
-    if not wk.touches[j]:
-        return
-    for a in range(nj):
-        for n in range(N):
-            acc = 0.0
-            for c in range(nj):
-                acc += vh.d_inv[j, a, c] * wk.s_vb[j, c, n]
-            wk.x[j, a, n] = acc
-    for n in range(N):
-        for m in range(N):
-            acc = 0.0
+    if op.touches[j]:
+        for n in range(op.s_bv.shape[1]):
             for a in range(nj):
-                acc += wk.s_bv[j, n, a] * wk.x[j, a, m]
-            wk.s_bb[n, m] -= acc
-        for a in range(nj):
-            cf = wk.s_bv[j, n, a]
-            if cf != 0.0:
-                for p in range(P):
-                    wk.b_b[n, p] -= cf * wk.g[o + a, p]
+                c = op.s_bv[j, n, a]
+                if c != 0.0:
+                    for p in range(P):
+                        wk.b_b[n, p] -= c * wk.g[o + a, p]
 
 
 @_stage
-def solve_modes(wk: Work, ddq: np.ndarray) -> None:
-    """``S^ q'' = b^`` for every profile: LU with partial pivoting (eq. M13).
-
-    Overwrites ``s_bb`` and ``b_b``; the N x N factorisation is done once for all P.
-    """
-    a, b = wk.s_bb, wk.b_b
-    N, P = b.shape
+def solve_modes(op: Operator, wk: Work, ddq: np.ndarray) -> None:
+    """``S^ q'' = b^`` with the factors of ``factorize`` (eq. M13); overwrites ``b_b``."""
+    P = wk.b_b.shape[1]
+    a, b = op.s_bb, wk.b_b
+    N = a.shape[0]
     for c in range(N):
-        best = c
-        for r in range(c + 1, N):
-            if abs(a[r, c]) > abs(a[best, c]):
-                best = r
+        best = op.pivot[c]
         if best != c:
-            for m in range(N):
-                a[c, m], a[best, m] = a[best, m], a[c, m]
             for p in range(P):
                 b[c, p], b[best, p] = b[best, p], b[c, p]
         for r in range(c + 1, N):
-            f = a[r, c] / a[c, c]
-            for m in range(c, N):
-                a[r, m] -= f * a[c, m]
+            f = op.lower[r, c]
             for p in range(P):
                 b[r, p] -= f * b[c, p]
     for c in range(N - 1, -1, -1):
@@ -399,17 +510,18 @@ def solve_modes(wk: Work, ddq: np.ndarray) -> None:
 
 
 @_stage
-def correct_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> None:
+def correct_vehicle(j: int, dt: float, vh: Vehicles, op: Operator, st: State, wk: Work) -> None:
     """``y0'' = g - X q''`` (eq. M13) and the Newmark correctors (eq. M11)."""
+    P = wk.b_b.shape[1]
     nj, o = vh.n_int[j], vh.offset[j]
-    N, P = st.ddq.shape
+    N = st.ddq.shape[0]
     half, quarter = 0.5 * dt, 0.25 * dt * dt
     for a in range(nj):
         for p in range(P):
             st.ddy[o + a, p] = wk.g[o + a, p]
-        if wk.touches[j]:
+        if op.touches[j]:
             for n in range(N):
-                xv = wk.x[j, a, n]
+                xv = op.x[j, a, n]
                 for p in range(P):
                     st.ddy[o + a, p] -= xv * st.ddq[n, p]
         for p in range(P):
@@ -418,13 +530,17 @@ def correct_vehicle(j: int, vh: Vehicles, st: State, wk: Work, dt: float) -> Non
 
 
 @_stage
-def correct_modes(md: Modes, st: State, wk: Work) -> None:
+def correct_modes(cf: Coefficients, st: State, wk: Work) -> None:
     """``q = q~ + beta q''``, ``q' = q'~ + gamma q''`` (eq. M11)."""
-    N, P = st.q.shape
-    for n in range(N):
+    P = wk.b_b.shape[1]
+    for n in range(st.q.shape[0]):
+        bn, gn = cf.beta[n], cf.gamma[n]
         for p in range(P):
-            st.q[n, p] = wk.q_pred[n, p] + md.beta[n] * st.ddq[n, p]
-            st.dq[n, p] = wk.dq_pred[n, p] + md.gamma[n] * st.ddq[n, p]
+            st.q[n, p] = wk.q_pred[n, p] + bn * st.ddq[n, p]
+            st.dq[n, p] = wk.dq_pred[n, p] + gn * st.ddq[n, p]
+
+
+# --- peaks --------------------------------------------------------------------------------
 
 
 @_stage
@@ -463,7 +579,7 @@ def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
 
 
 @_stage
-def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> None:
+def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, wk: Work) -> None:
     """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20).
 
     The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
@@ -471,7 +587,7 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
     profiles whose bound exceeds their largest sample. The peak is then refined between
     the samples by the parabola through the largest sample and its two neighbours in time
     at the same point (M20), unless one of the three is at a support crossing
-    (``crossing``), where the acceleration jumps.
+    (``crossing`` now, ``not refine`` for the sample before).
     """
     N, P = st.q.shape
     for p in range(P):  # the sample after the largest one has come: refine
@@ -495,7 +611,6 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
                 value_at(pk.shapes, st.ddq, pk.a_point[p], p),
             )
         pk.a_pending[p] = False
-    refine = not (crossing or pk.last_crossing[0])
     bw, ba = wk.bound[0], wk.bound[1]
     for p in range(P):
         bw[p] = 0.0
@@ -532,8 +647,6 @@ def update_peaks(t: float, crossing: bool, pk: Peaks, st: State, wk: Work) -> No
         for p in range(P):
             pk.q_last[n, p] = st.q[n, p]
             pk.ddq_last[n, p] = st.ddq[n, p]
-    pk.t_last[0] = t
-    pk.last_crossing[0] = crossing
 
 
 @_stage
@@ -558,6 +671,9 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
         if bw * (1.0 + 1e-12) > pk.w[p] or ba * (1.0 + 1e-12) > pk.a[p]:
             return False
     return True
+
+
+# --- the coefficients of a sub-step -------------------------------------------------------
 
 
 @_stage
@@ -632,10 +748,10 @@ def expm(a: np.ndarray) -> np.ndarray:
 
 
 @_stage
-def modes_for_step(md: Modes, h: float, exact: bool) -> None:
-    """Set the modal coefficients of (M9), (M11), (M14) of ``md`` for a step of h [s]."""
+def modes_for_step(md: Modes, cf: Coefficients, h: float, exact: bool) -> None:
+    """Set the modal coefficients of (M9), (M11), (M14) in ``cf`` for a step of h [s]."""
     N = md.kappa.shape[0]
-    pred, beta, gamma = md.pred, md.beta, md.gamma
+    pred, beta, gamma = cf.pred, cf.beta, cf.gamma
     pred[:] = 0.0
     for n in range(N):
         if not exact:
@@ -666,8 +782,8 @@ def modes_for_step(md: Modes, h: float, exact: bool) -> None:
 
 
 @_stage
-def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
-    """Set ``D^-1`` of the integrated vehicles of ``vh`` for a step of h [s] (M12)."""
+def vehicles_for_step(vh: Vehicles, cf: Coefficients, first: int, last: int, h: float) -> None:
+    """Set ``D^-1`` of the integrated vehicles in ``cf`` for a step of h [s] (M12)."""
     for j in range(first, last):
         n = vh.n_int[j]
         if n:
@@ -678,7 +794,18 @@ def vehicles_for_step(vh: Vehicles, first: int, last: int, h: float) -> None:
             d_inv = inverse(d)
             for a in range(n):
                 for c in range(n):
-                    vh.d_inv[j, a, c] = d_inv[a, c]
+                    cf.d_inv[j, a, c] = d_inv[a, c]
+
+
+@_stage
+def copy_coefficients(src: Coefficients, dst: Coefficients) -> None:
+    dst.pred[:] = src.pred
+    dst.beta[:] = src.beta
+    dst.gamma[:] = src.gamma
+    dst.d_inv[:] = src.d_inv
+
+
+# --- one step and the run -----------------------------------------------------------------
 
 
 @_stage
@@ -690,32 +817,36 @@ def substep(
     first: int,
     last: int,
     md: Modes,
+    cf: Coefficients,
     vh: Vehicles,
     ax: Axles,
     rl: Rail,
     st: State,
     pk: Peaks,
+    op: Operator,
     wk: Work,
 ) -> None:
-    """One (sub-)step ``t - h -> t`` of all stages (M9-M16); an axle acts on the bridge
-    when it is on it at the step's midpoint."""
-    predict_modes(md, st, wk)
+    """One (sub-)step ``t - h -> t``: the operator, then the profile stages."""
+    build_operator(t, h, v, first, last, md, cf, vh, ax, rl, op)
+    refine = not (crossing or pk.last_crossing[0])
+    predict_modes(md, cf, st, wk)
     for j in range(first, last):
-        predict_vehicle(j, vh, st, wk, h)
+        predict_vehicle(j, h, vh, st, wk)
     for j in range(first, last):
         for i in range(vh.axle_lo[j], vh.axle_hi[j]):
-            xi = ax.x0[i] + v * t
-            x_mid = xi - 0.5 * v * h
-            on = x_mid >= 0.0 and x_mid <= md.span
-            cell = wheel_input(xi, on, v, md, rl, wk)
-            add_axle(i, j, on, cell, v, h, md, vh, ax, rl, wk)
+            wheel_input(i, v, op, rl, wk)
+            add_axle_rows(i, j, vh, ax, wk)
+            if op.on[i]:
+                add_axle_force(i, j, v, vh, ax, op, rl, wk)
     for j in range(first, last):
-        condense_vehicle(j, vh, wk)
-    solve_modes(wk, st.ddq)
+        condense_rhs(j, cf, vh, op, wk)
+    solve_modes(op, wk, st.ddq)
     for j in range(first, last):
-        correct_vehicle(j, vh, st, wk, h)
-    correct_modes(md, st, wk)
-    update_peaks(t, crossing, pk, st, wk)
+        correct_vehicle(j, h, vh, op, st, wk)
+    correct_modes(cf, st, wk)
+    update_peaks(t, crossing, refine, pk, st, wk)
+    pk.t_last[0] = t
+    pk.last_crossing[0] = crossing
 
 
 @_stage
@@ -746,13 +877,14 @@ def run(
     exact: bool,
     events: np.ndarray,
     md: Modes,
+    regular: Coefficients,
+    cf: Coefficients,
     vh: Vehicles,
-    md_sub: Modes,
-    vh_sub: Vehicles,
     ax: Axles,
     rl: Rail,
     st: State,
     pk: Peaks,
+    op: Operator,
     wk: Work,
     hist: np.ndarray,
     rec_every: int,
@@ -760,9 +892,9 @@ def run(
 ) -> tuple[int, int]:
     """Integrate up to ``n_steps`` steps of ``dt`` [s].
 
-    A step that contains support crossings (``events`` [s], sorted) is split into
-    sub-steps ending at them (M19), whose coefficients are set in ``md_sub`` and
-    ``vh_sub`` (the same bridge and vehicles with their own coefficient arrays).
+    ``cf`` holds the coefficients of the (sub-)step being taken: those of the regular
+    step (a copy of ``regular``), or, for a step that contains support crossings
+    (``events`` [s], sorted), those of each sub-step ending at them (M19).
     Returns ``(bad, done)``: ``bad`` is 0, or the first
     step whose state is non-finite or beyond ``limit`` (a diverged integration);
     ``done`` the steps integrated. Without a recorded history the run ends early once
@@ -774,6 +906,8 @@ def run(
     last = 0  # one past the last vehicle being integrated
     ev = 0
     tol = 1e-9 * dt
+    copy_coefficients(regular, cf)
+    cf_regular = True
     if rec_every > 0:
         record(0, st, hist)
     for step in range(1, n_steps + 1):
@@ -783,9 +917,8 @@ def run(
             last += 1
         while ev < events.shape[0] and events[ev] <= t0 + tol:
             ev += 1
-        # One call site for ``substep`` (it is large, and every call site is compiled
-        # into ``run`` separately): the step's sub-steps end at the crossings inside it
-        # and then at t1.
+        # One call site for ``substep``: the step's sub-steps end at the crossings
+        # inside it and then at t1.
         ta = t0
         while ta < t1:
             if ev < events.shape[0] and events[ev] < t1 - tol:
@@ -795,28 +928,18 @@ def run(
             else:
                 tb = t1
                 crossing = ev < events.shape[0] and abs(events[ev] - t1) <= tol
-            regular = ta == t0 and tb == t1
-            h = dt if regular else tb - ta
+            is_regular = ta == t0 and tb == t1
+            h = dt if is_regular else tb - ta
             while first < V and ax.x0[vh.axle_hi[first] - 1] + v * ta > md.span:
                 first += 1
-            if not regular:
-                modes_for_step(md_sub, h, exact)
-                vehicles_for_step(vh_sub, first, last, h)
-            substep(
-                tb,
-                h,
-                crossing,
-                v,
-                first,
-                last,
-                md if regular else md_sub,
-                vh if regular else vh_sub,
-                ax,
-                rl,
-                st,
-                pk,
-                wk,
-            )
+            if not is_regular:
+                modes_for_step(md, cf, h, exact)
+                vehicles_for_step(vh, cf, first, last, h)
+                cf_regular = False
+            elif not cf_regular:
+                copy_coefficients(regular, cf)
+                cf_regular = True
+            substep(tb, h, crossing, v, first, last, md, cf, vh, ax, rl, st, pk, op, wk)
             ta = tb
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
@@ -828,6 +951,9 @@ def run(
             if free_vibration_below_peaks(md, st, pk, zeta):
                 return 0, step
     return 0, n_steps
+
+
+# --- setting up -------------------------------------------------------------------------
 
 
 def _initial_state(sys: CoupledSystem, state0: InitialState) -> State:
@@ -845,31 +971,14 @@ def _initial_state(sys: CoupledSystem, state0: InitialState) -> State:
     )
 
 
-def _vehicle_blocks(sys: CoupledSystem, start: np.ndarray) -> Vehicles:
-    """The vehicles with their constant blocks ``D_j^-1`` (eq. M12), inverted once."""
-    dt = sys.dt
-    d_inv = np.zeros_like(sys.m00)
-    for j in range(sys.n_int.size):
-        n = int(sys.n_int[j])
-        if n:
-            d = sys.m00[j, :n, :n] + dt / 2 * sys.c00[j, :n, :n] + dt * dt / 4 * sys.k00[j, :n, :n]
-            d_inv[j, :n, :n] = np.linalg.inv(d)
+def _vehicles(sys: CoupledSystem, start: np.ndarray) -> Vehicles:
     return Vehicles(
-        sys.n_int,
-        sys.dof_off,
-        sys.ax_lo,
-        sys.ax_hi,
-        np.asarray(start, np.int64),
-        sys.m00,
-        sys.c00,
-        sys.k00,
-        d_inv,
+        sys.n_int, sys.dof_off, sys.ax_lo, sys.ax_hi, np.asarray(start, np.int64), sys.m00, sys.c00, sys.k00
     )
 
 
 def _bridge_modes(sys: CoupledSystem) -> Modes:
-    """Modal mass, damping and stiffness (eq. M2) and the step coefficients."""
-    pred, beta, gamma = bridge_coefficients(sys)
+    """Modal mass, damping and stiffness (eq. M2)."""
     mb = sys.modal_mass
     return Modes(
         float(sys.span),
@@ -877,10 +986,21 @@ def _bridge_modes(sys: CoupledSystem) -> Modes:
         2.0 * sys.zeta * mb * sys.omega,
         mb * sys.omega**2,
         np.arange(1, sys.n_modes + 1) * math.pi / sys.span,
-        pred,
-        beta,
-        gamma,
     )
+
+
+def _regular_coefficients(sys: CoupledSystem) -> Coefficients:
+    """The coefficients of the regular step: the modes' (M9, M11, M14) and the vehicle
+    blocks' ``D_j^-1`` (M12), inverted once."""
+    pred, beta, gamma = bridge_coefficients(sys)
+    dt = sys.dt
+    d_inv = np.zeros_like(sys.m00)
+    for j in range(sys.n_int.size):
+        n = int(sys.n_int[j])
+        if n:
+            d = sys.m00[j, :n, :n] + dt / 2 * sys.c00[j, :n, :n] + dt * dt / 4 * sys.k00[j, :n, :n]
+            d_inv[j, :n, :n] = np.linalg.inv(d)
+    return Coefficients(pred, beta, gamma, d_inv)
 
 
 def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], st: State) -> Peaks:
@@ -910,35 +1030,51 @@ def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], st: State) -> 
     )
 
 
-def _work_arrays(sys: CoupledSystem, P: int) -> Work:
-    """Scratch arrays for one step, allocated once."""
-    N, NI = sys.n_modes, sys.n_internal
+def _operator_arrays(sys: CoupledSystem) -> Operator:
+    N, A = sys.n_modes, sys.x0.size
     V, nmax = sys.m00.shape[0], sys.m00.shape[1]
-    return Work(
-        np.empty((N, P)),
-        np.empty((N, P)),
-        np.empty((N, P)),
-        np.empty((N, N)),
-        np.empty((NI, P)),
-        np.empty((NI, P)),
-        np.empty((NI, P)),
-        np.empty((NI, P)),
+    return Operator(
+        np.zeros(A, np.bool_),
+        np.zeros(A, np.int64),
+        np.zeros(A),
+        np.zeros(A),
+        np.zeros((A, N)),
+        np.zeros((A, N)),
+        np.zeros((A, N)),
+        np.zeros((N, N)),
+        np.zeros((N, N)),
+        np.zeros(N, np.int64),
         np.zeros((V, N, nmax)),
         np.zeros((V, nmax, N)),
         np.zeros((V, nmax, N)),
         np.zeros(V, np.bool_),
+    )
+
+
+def _work_arrays(sys: CoupledSystem, P: int) -> Work:
+    """Scratch arrays for one step, allocated once."""
+    N, NI = sys.n_modes, sys.n_internal
+    return Work(
+        np.empty((N, P)),
+        np.empty((N, P)),
+        np.empty((N, P)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
+        np.empty((NI, P)),
         np.empty(P),
         np.empty(P),
         np.empty(P),
-        np.empty(N),
-        np.empty(N),
-        np.empty(N),
         np.empty((2, P)),
     )
 
 
 def integrate(
-    sys: CoupledSystem, excitation: WheelInput, state0: InitialState, points: np.ndarray, record: bool = False
+    sys: CoupledSystem,
+    excitation: WheelInput,
+    state0: InitialState,
+    points: np.ndarray,
+    record: bool = False,
 ) -> PeakResult:
     """Integrate all profiles of one speed with the compiled kernel.
 
@@ -968,13 +1104,9 @@ def integrate(
         raise ValueError("kernel evaluation points must be symmetric about midspan")
     dt = sys.dt
     st = _initial_state(sys, state0)
-    md = _bridge_modes(sys)
-    vh = _vehicle_blocks(sys, state0[3])
-    ax = Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w)
-    rl = Rail(float(excitation.x_start), float(excitation.h), excitation.data)
+    regular = _regular_coefficients(sys)
     out = empty_peaks(P)
     pk = _peak_buffers(np.ascontiguousarray(sys.mode_shapes(points)), out, st)
-    wk = _work_arrays(sys, P)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     bad, done = run(
         float(sys.speed),
@@ -983,15 +1115,16 @@ def integrate(
         float(sys.zeta),
         sys.integrator == "exact-modal",
         support_crossings(sys),
-        md,
-        vh,
-        md._replace(pred=np.zeros_like(md.pred), beta=np.zeros_like(md.beta), gamma=np.zeros_like(md.gamma)),
-        vh._replace(d_inv=np.zeros_like(vh.d_inv)),
-        ax,
-        rl,
+        _bridge_modes(sys),
+        regular,
+        Coefficients(*(np.zeros_like(a) for a in regular)),
+        _vehicles(sys, state0[3]),
+        Axles(sys.x0, sys.mw, sys.kww, sys.cww, sys.static_loads, sys.k0w, sys.c0w),
+        Rail(float(excitation.x_start), float(excitation.h), excitation.data),
         st,
         pk,
-        wk,
+        _operator_arrays(sys),
+        _work_arrays(sys, P),
         hist,
         1 if record else 0,
         divergence_limit(sys),
