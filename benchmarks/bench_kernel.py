@@ -1,9 +1,12 @@
 """Benchmark the compiled kernel against the dense NumPy path on the same inputs.
 
 Prints, in one run: the kernel's profile-steps per second on the case-study bridge
-(Railjet-like train, 150 profiles + reference, a few speeds, one thread) and its speed-up
-over :func:`railbridge.system.integrate_numpy` (the plain dense Newmark path, one analysis at
-a time) on a few short analyses, so the gain is a ratio measured on this machine today.
+(Railjet-like train, 150 profiles + reference, a few speeds, one thread); the cost of a step
+split into its fixed part (independent of the profiles: the operator, the calls) and its
+part per profile, from runs with 8, 151 and 451 columns (451: a study's three rail qualities
+of 150 profiles); and its speed-up over :func:`railbridge.system.integrate_numpy` (the plain
+dense Newmark path, one analysis at a time) on a few short analyses, so the gain is a ratio
+measured on this machine today.
 
 Usage: python benchmarks/bench_kernel.py [--repeats 3] [--integrator exact-modal]
 """
@@ -59,6 +62,27 @@ def main() -> None:
     print(
         f"kernel ({args.integrator}, case study, 151 columns, 3 speeds, one thread): "
         f"{statistics.median(rates):.3e} profile-steps/s (median of {args.repeats})"
+    )
+
+    # Fixed and per-profile cost of a step: a straight line through the time per step
+    # against the number of columns (one speed, best of the repeats).
+    per_step = {}
+    for n in (7, 150, 450):
+        p = harmonic_profiles(german_spectrum(1.0), n, seed=2019)
+        sys, ex, s0 = setup(bridge, train, 68.0, p, args.integrator)
+        kernel.integrate(sys, ex, s0, pts)
+        best = np.inf
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            res = kernel.integrate(sys, ex, s0, pts)
+            best = min(best, (time.perf_counter() - t0) / res.steps)
+        per_step[n + 1] = best
+    cols = np.array(list(per_step), float)
+    slope, fixed = np.polyfit(cols, np.array(list(per_step.values())), 1)
+    print(
+        "cost of a step (68 m/s): "
+        + ", ".join(f"{c} columns {t * 1e6:.1f} us" for c, t in per_step.items())
+        + f"; fixed part {fixed * 1e6:.1f} us, per column {slope * 1e9:.0f} ns"
     )
 
     # Kernel vs the dense NumPy path, same inputs, one analysis per profile as that path

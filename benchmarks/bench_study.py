@@ -50,7 +50,7 @@ def main() -> None:
             f"{min(p['steps_per_second_by_span'].values()):.3e}-"
             f"{max(p['steps_per_second_by_span'].values()):.3e} steps/s/core with "
             f"{p['workers']} cores busy "
-            f"(calibrated on {' and '.join(p['calibration'])}) -> projected "
+            f"(calibrated on {'; '.join(p['calibration'])}) -> projected "
             f"{format_seconds(p['projected_seconds'])} on {p['workers']} workers",
             flush=True,
         )

@@ -362,3 +362,30 @@ def test_stacked_qualities_give_each_quality_its_own_results():
                 np.testing.assert_allclose(  # rounding only: 1e-14 measured
                     together[var].values[:, q * n : (q + 1) * n], alone[var].values, rtol=1e-11
                 )
+
+
+def test_study_plan_through_the_entry_point():
+    # The projection is calibrated on three measured systems (the costliest, one of the
+    # middle span, the cheapest) and includes the statistics of every system.
+    exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
+    out = subprocess.run([exe, "study", "plan", "quick"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    assert "projected wall time:" in text
+    assert "calibrated on L = 10 m, f1 = 16.93 Hz; L = 20 m, f1 = 10.08 Hz; L = 30 m, f1 = 3.15 Hz" in text
+    assert "statistics and bootstrap" in text
+
+
+def test_plan_terms():
+    from railbridge.study import plan, preset, system_steps, systems
+
+    spec = preset("quick")
+    p = plan(spec, workers=1)
+    assert p["statistics_seconds_per_system"] > 0
+    assert p["setup_seconds_per_system"] > len(spec.qualities) * p["statistics_seconds_per_system"]
+    rates = p["steps_per_second_by_span"]
+    assert set(rates) == {"10", "20", "30"} and all(r > 0 for r in rates.values())
+    # The projection is the steps at each span's rate plus the setup of each bridge.
+    bridges = [s for s in systems(spec) if s.index[4] == 0]
+    core = sum(system_steps(spec, s) / rates[f"{s.span:g}"] + p["setup_seconds_per_system"] for s in bridges)
+    assert p["projected_seconds"] == pytest.approx(core * 1.02, rel=1e-9)

@@ -763,7 +763,8 @@ def study_plan(
         f"{min(p['steps_per_second_by_span'].values()):.4g}-"
         f"{max(p['steps_per_second_by_span'].values()):.4g} steps/s per core (all profiles of a "
         f"system, "
-        f"all {p['workers']} cores busy; calibrated on {' and '.join(p['calibration'])})"
+        f"all {p['workers']} cores busy; calibrated on {'; '.join(p['calibration'])}); "
+        f"statistics and bootstrap {p['statistics_seconds_per_system']:.1f} s per system"
     )
     console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
 

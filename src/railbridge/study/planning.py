@@ -43,10 +43,11 @@ def plan(
 
     Every system's step count follows from the time-step rule (the nominal count: the
     early end of the free vibration only makes runs shorter). The rate in steps per second
-    is measured on the costliest system (shortest span, highest frequency) and the
-    cheapest (longest span, lowest frequency) at three speeds with the study's profile
+    is measured on the costliest system (shortest span, highest frequency), the cheapest
+    (longest span, lowest frequency) and one of the middle span at three speeds with the study's profile
     count, with every worker busy at once as in the study: on a machine whose cores share
-    memory bandwidth a kernel runs slower when its neighbours run too.
+    memory bandwidth a kernel runs slower when its neighbours run too. Each system's
+    statistics are timed too (:func:`_statistics_seconds`).
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -68,8 +69,15 @@ def plan(
     n_workers = workers or os.cpu_count() or 1
     costliest = max(sy, key=lambda x: (-x.span, x.frequency))
     cheapest = min(sy, key=lambda x: (-x.span, x.frequency))
+    # And one of the middle span, at its middle frequency: the rate is not linear in the
+    # span (measured systems of the paper grid ran up to 1.24x a two-point projection).
+    spans = sorted({x.span for x in sy})
+    mid_span = spans[len(spans) // 2]
+    at_mid = sorted((x for x in sy if x.span == mid_span), key=lambda x: x.frequency)
+    middle = at_mid[len(at_mid) // 2]
+    calibrated = list(dict.fromkeys([costliest, middle, cheapest]))
     rates, setups, inits = [], [], []
-    for s in dict.fromkeys([costliest, cheapest]):
+    for s in calibrated:
         bridge = s.bridge(spec.modes)
         prof = bridge_profiles(spec)
         t0 = time.perf_counter()
@@ -94,16 +102,23 @@ def plan(
         with ThreadPoolExecutor(n_workers) as pool:
             rates.append(float(np.mean(list(pool.map(calibrate, range(n_workers))))))
     # Steps per second (all profiles of one system, per core) depend on the span: more
-    # vehicles act on a longer bridge at once. Interpolated linearly between the two spans.
-    lo, hi = costliest.span, cheapest.span
+    # vehicles act on a longer bridge at once. Interpolated piecewise linearly in span.
+    by_cal: dict[float, list[float]] = {}
+    for c, r in zip(calibrated, rates, strict=True):
+        by_cal.setdefault(c.span, []).append(r)
+    cal_spans = sorted(by_cal)
+    cal_rates = [float(np.mean(by_cal[x])) for x in cal_spans]
 
     def rate_at(span: float) -> float:
-        if len(rates) == 1 or hi == lo:
-            return float(np.mean(rates))
-        return float(rates[0] + (rates[-1] - rates[0]) * (span - lo) / (hi - lo))
+        return float(np.interp(span, cal_spans, cal_rates))
 
     rate = float(np.mean(rates))
-    setup = float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits))
+    statistics = _statistics_seconds(spec, cheapest)
+    # Per bridge: the wheel input, the vehicles' start states, and the statistics of
+    # each rail quality (the bootstrap is a sixth to a fifth of a paper-preset system).
+    setup = (
+        float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits)) + len(spec.qualities) * statistics
+    )
     total_steps = sum(by_span.values())
     # A small allowance for statistics, store writes and scheduling per system.
     overhead = 0.02
@@ -120,9 +135,7 @@ def plan(
         "time_steps": total_steps,
         "steps_per_second_one_core": rate,
         "steps_per_second_by_span": {f"{k:g}": rate_at(k) for k in sorted(by_span)},
-        "calibration": [
-            f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in dict.fromkeys([costliest, cheapest])
-        ],
+        "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in calibrated],
         "workers": n_workers,
         "projected_seconds": core_seconds * (1 + overhead) / n_workers,
         "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers for k, v in sorted(per_span.items())},
@@ -131,7 +144,42 @@ def plan(
             for k, v in sorted(per_span.items())
         },
         "setup_seconds_per_system": setup,
+        "statistics_seconds_per_system": statistics,
     }
+
+
+def _statistics_seconds(spec: StudySpec, system: System, max_speeds: int = 9) -> float:
+    """Seconds of a system's statistics (:func:`railbridge.statistics.analyse`, with the
+    bootstrap of the required sample sizes) at all the study's speeds.
+
+    Timed on real peaks: one speed of ``system`` is simulated and its peaks repeated at up
+    to ``max_speeds`` speeds; the statistics are vectorised over speeds, so their time is
+    scaled linearly to the study's number of speeds.
+    """
+    import xarray as xr
+
+    from ..simulate import simulate
+    from ..statistics import analyse
+
+    ds = simulate(
+        system.bridge(spec.modes),
+        get_train(spec.train),
+        [max(spec.speeds)],
+        bridge_profiles(spec),
+        model=spec.model,
+        steps_per_period=spec.steps_per_period,
+        approach=spec.approach,
+        free_vibration=spec.free_vibration,
+        points=spec.points,
+        workers=1,
+        integrator=spec.integrator,
+    )
+    one = ds.isel(profile=slice(0, spec.profiles)).assign_coords(profile=np.arange(spec.profiles))
+    k = min(max_speeds, len(spec.speeds))
+    tiled = xr.concat([one.assign_coords(speed=[float(i)]) for i in range(k)], dim="speed")
+    t0 = time.perf_counter()
+    analyse(tiled, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
+    return (time.perf_counter() - t0) * len(spec.speeds) / k
 
 
 def format_seconds(s: float) -> str:
