@@ -187,8 +187,8 @@ def simulate(
 
 
 #: Kernel throughput used for time estimates [profile-steps/s per thread]: below the
-#: 3.7-3.9e6 measured on one core of a 2-core AMD EPYC (``benchmarks/bench_kernel.py``),
-#: so estimates err on the long side.
+#: 4.5e6 measured with 151 columns on one core of a 2-core AMD EPYC
+#: (``benchmarks/bench_kernel.py``), so estimates err on the long side.
 KERNEL_RATE = 3.0e6
 
 
