@@ -55,12 +55,12 @@ stationary state there is known in closed form (:func:`railbridge.system.initial
 and it enters the integration at the step before its first axle reaches the bridge.
 
 Reference counts: a compiled call counts a reference to every array of its named tuples
-on entry and exit (about 9 ns each here), and numba prunes these pairs only in functions
-without an early exit or a top-level branch around array use. Per step and axle, such a
-stage cost more than the arithmetic of a few dozen profiles; so the stages called per
-axle or per vehicle are written without one, and the profile-independent work is done in
-a few calls per step (``build_operator``) rather than per axle (``benchmarks/bench_kernel.py``
-prints the fixed cost of a step).
+on entry and exit (about 9 ns each here) unless numba prunes the pairs, which it does in
+plain stages but not in one with an early ``return`` (measured on the LLVM IR). Per step
+and axle, such a stage cost more than the arithmetic of a few dozen profiles; so the
+stages called per axle or per vehicle have no early return, and the profile-independent
+work is done in a few calls per step (``build_operator``) rather than per axle
+(``benchmarks/bench_kernel.py`` prints the fixed cost of a step).
 """
 
 from __future__ import annotations
@@ -182,7 +182,7 @@ class Operator(NamedTuple):
     cell: np.ndarray  # (A,) its rail grid cell ...
     w0: np.ndarray  # (A,) ... and the linear weights of the cell's two ends
     w1: np.ndarray
-    phi: np.ndarray  # (A, N) mode shapes at the axle (if on)
+    phi: np.ndarray  # (A, N) mode shapes at the axle (set for every axle, used if on)
     dphi: np.ndarray  # (A, N)
     ddphi: np.ndarray  # (A, N)
     s_bb: np.ndarray  # (N, N) condensed operator S^, then its LU factors (U part)
