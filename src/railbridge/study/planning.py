@@ -44,8 +44,8 @@ def plan(
     Every system's step count follows from the time-step rule (the nominal count: the
     early end of the free vibration only makes runs shorter). The rate in steps per second
     is measured on the costliest system (shortest span, highest frequency), the cheapest
-    (longest span, lowest frequency) and one of the middle span at three speeds with the study's profile
-    count, with every worker busy at once as in the study: on a machine whose cores share
+    (longest span, lowest frequency) and one of the middle span, at three speeds with the
+    study's profile count, with every worker busy at once as in the study: on a machine whose cores share
     memory bandwidth a kernel runs slower when its neighbours run too. Each system's
     statistics are timed too (:func:`_statistics_seconds`).
     """
@@ -115,12 +115,12 @@ def plan(
     rate = float(np.mean(rates))
     statistics = _statistics_seconds(spec, cheapest)
     # Per bridge: the wheel input, the vehicles' start states, and the statistics of
-    # each rail quality (the bootstrap is a sixth to a fifth of a paper-preset system).
+    # each rail quality (about a sixth of a paper-preset bridge's time).
     setup = (
         float(np.mean(setups)) + len(spec.speeds) * float(np.mean(inits)) + len(spec.qualities) * statistics
     )
     total_steps = sum(by_span.values())
-    # A small allowance for statistics, store writes and scheduling per system.
+    # A small allowance for store writes and scheduling.
     overhead = 0.02
     per_span = {
         L: v / rate_at(L) + setup * sum(1 for x in bridges if x.span == L) for L, v in by_span.items()
