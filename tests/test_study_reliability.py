@@ -188,6 +188,20 @@ def test_lost_done_flag_means_not_done_and_resume_recomputes(store, finished):
     assert verify_store(store)["problems"] == []
 
 
+def test_resume_removes_the_partial_files_of_a_killed_write(store, finished):
+    # A SIGKILL during a write leaves zarr's temporary file; zarr warns on it when the
+    # store is listed. A resumed run deletes such leftovers (it holds the lock).
+    (store / ".zgroup.deadbeef.partial").write_text("{")
+    (store / "done" / f"{SYS1}.cafe.partial").write_bytes(b"\0")
+    stats = run_study(SPEC, store, workers=1)
+    assert stats["already_done"] == SPEC.n_systems
+    assert not list(store.rglob("*.partial"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert study_status(store)["complete"]
+    assert verify_store(store)["problems"] == []
+
+
 # --------------------------------------------------------------------------------------
 # 2. Tampered stores and paths that are no study store
 

@@ -258,6 +258,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     if not path.exists():
         create_store(spec, path)
     else:
+        # A worker killed while writing leaves zarr's temporary ``*.partial`` file; under
+        # the lock no write is in flight, so these are leftovers (zarr warns on them).
+        for leftover in path.rglob("*.partial"):
+            leftover.unlink(missing_ok=True)
         stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
         if stored.to_json() != spec.to_json():
             raise ValueError(
