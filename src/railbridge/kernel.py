@@ -180,8 +180,7 @@ class Operator(NamedTuple):
 
     on: np.ndarray  # (A,) the axle acts on the bridge during the step
     cell: np.ndarray  # (A,) its rail grid cell ...
-    w0: np.ndarray  # (A,) ... and the linear weights of the cell's two ends
-    w1: np.ndarray
+    w1: np.ndarray  # (A,) ... and the linear weight of the cell's far end (1 - w1 the near)
     phi: np.ndarray  # (A, N) mode shapes at the axle (set for every axle, used if on)
     dphi: np.ndarray  # (A, N)
     ddphi: np.ndarray  # (A, N)
@@ -235,7 +234,6 @@ def axle_geometry(
         gi = min(max(int(math.floor(s)), 0), rl.data.shape[1] - 2)
         w1 = s - gi
         op.cell[i] = gi
-        op.w0[i] = 1.0 - w1
         op.w1[i] = w1
         for n in range(md.kappa.shape[0]):
             kn = md.kappa[n]
@@ -401,7 +399,8 @@ def predict_vehicle(j: int, dt: float, vh: Vehicles, st: State, wk: Work) -> Non
 def wheel_input(i: int, v: float, op: Operator, rl: Rail, wk: Work) -> None:
     """Wheel predictors ``yw~``, ``yw'~`` of axle i (eq. M5)."""
     P = wk.b_b.shape[1]
-    gi, w0, w1 = op.cell[i], op.w0[i], op.w1[i]
+    gi, w1 = op.cell[i], op.w1[i]
+    w0 = 1.0 - w1
     d = rl.data
     for p in range(P):
         wk.yw[p] = w0 * d[0, gi, p] + w1 * d[0, gi + 1, p]
@@ -434,7 +433,8 @@ def add_axle_force(
     terms, into the modal right-hand side."""
     P = wk.b_b.shape[1]
     nj, o = vh.n_int[j], vh.offset[j]
-    gi, w0, w1 = op.cell[i], op.w0[i], op.w1[i]
+    gi, w1 = op.cell[i], op.w1[i]
+    w0 = 1.0 - w1
     mw, kww, cww = ax.mw[i], ax.kww[i], ax.cww[i]
     N = op.phi.shape[1]
     vv = v * v
@@ -1036,7 +1036,6 @@ def _operator_arrays(sys: CoupledSystem) -> Operator:
     return Operator(
         np.zeros(A, np.bool_),
         np.zeros(A, np.int64),
-        np.zeros(A),
         np.zeros(A),
         np.zeros((A, N)),
         np.zeros((A, N)),

@@ -158,22 +158,10 @@ def _statistics_seconds(spec: StudySpec, system: System, max_speeds: int = 9) ->
     """
     import xarray as xr
 
-    from ..simulate import simulate
     from ..statistics import analyse
+    from .runner import simulate_bridge
 
-    ds = simulate(
-        system.bridge(spec.modes),
-        get_train(spec.train),
-        [max(spec.speeds)],
-        bridge_profiles(spec),
-        model=spec.model,
-        steps_per_period=spec.steps_per_period,
-        approach=spec.approach,
-        free_vibration=spec.free_vibration,
-        points=spec.points,
-        workers=1,
-        integrator=spec.integrator,
-    )
+    ds = simulate_bridge(spec, system, [max(spec.speeds)])
     one = ds.isel(profile=slice(0, spec.profiles)).assign_coords(profile=np.arange(spec.profiles))
     k = min(max_speeds, len(spec.speeds))
     tiled = xr.concat([one.assign_coords(speed=[float(i)]) for i in range(k)], dim="speed")

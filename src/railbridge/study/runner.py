@@ -72,12 +72,18 @@ def run_bridge(spec: StudySpec, family: Sequence[System], workers: int = 1) -> l
         s.index[:4] != family[0].index[:4] for s in family
     ):
         raise ValueError("run_bridge needs the systems of one bridge, one per rail quality, in order")
-    bridge = family[0].bridge(spec.modes)
     n = spec.profiles
-    ds = simulate(
-        bridge,
+    ds = simulate_bridge(spec, family[0], list(spec.speeds), workers)
+    return [_region(spec, ds.isel(profile=slice(q * n, (q + 1) * n))) for q in range(len(family))]
+
+
+def simulate_bridge(spec: StudySpec, system: System, speeds: Sequence[float], workers: int = 1) -> xr.Dataset:
+    """Peaks of one system's bridge at ``speeds``, with the study's model and every rail
+    quality's profiles as one set of columns (:func:`bridge_profiles`)."""
+    return simulate(
+        system.bridge(spec.modes),
         get_train(spec.train),
-        list(spec.speeds),
+        list(speeds),
         bridge_profiles(spec),
         model=spec.model,
         steps_per_period=spec.steps_per_period,
@@ -87,7 +93,6 @@ def run_bridge(spec: StudySpec, family: Sequence[System], workers: int = 1) -> l
         workers=workers,
         integrator=spec.integrator,
     )
-    return [_region(spec, ds.isel(profile=slice(q * n, (q + 1) * n))) for q in range(len(family))]
 
 
 def _region(spec: StudySpec, ds: xr.Dataset) -> xr.Dataset:
