@@ -127,3 +127,38 @@ def test_grid_synthesis_equals_direct_sum():
     for d in range(3):
         direct = prof.evaluate(x, d)
         assert np.abs(grid[d] - direct).max() < 1e-9 * direct.std()
+
+
+def test_proportional_profiles_finds_the_multiples():
+    """Qualities drawn with the same phases are multiples of each other by sqrt(Qr ratio);
+    independent draws, or the same phases under another spectrum's shape, are not."""
+    from railbridge.irregularity import (
+        GERMAN_QR0,
+        GERMAN_QR1,
+        fra_spectrum,
+        proportional_profiles,
+        stack_profiles,
+    )
+
+    seed = np.random.SeedSequence(4, spawn_key=(0,))
+    parts = [harmonic_profiles(german_spectrum(a), 5, 200, seed) for a in (0.0, 0.5, 1.0)]
+    distinct, index, scale = proportional_profiles(stack_profiles(parts))
+    assert distinct.n_profiles == 5
+    np.testing.assert_array_equal(distinct.phase, parts[0].phase)
+    np.testing.assert_array_equal(index, np.tile(np.arange(5), 3))
+    qr = GERMAN_QR0 + np.array([0.0, 0.5, 1.0]) * (GERMAN_QR1 - GERMAN_QR0)
+    np.testing.assert_allclose(scale, np.repeat(np.sqrt(qr / qr[0]), 5), rtol=1e-14)
+    assert np.all(scale[:5] == 1.0)  # the distinct ones exactly
+
+    other = harmonic_profiles(german_spectrum(1.0), 5, 200, np.random.SeedSequence(4, spawn_key=(1,)))
+    distinct, index, scale = proportional_profiles(stack_profiles([parts[0], other]))
+    assert distinct.n_profiles == 10 and np.all(scale == 1.0)
+
+    wl = german_spectrum(1.0).wavelengths
+    fra = harmonic_profiles(fra_spectrum(6, wl), 5, 200, seed)  # same phases, another shape
+    distinct, _, _ = proportional_profiles(stack_profiles([parts[0], fra]))
+    assert distinct.n_profiles == 10
+
+    zero = parts[0].scaled(0.0)
+    distinct, index, scale = proportional_profiles(stack_profiles([parts[0], zero]))
+    assert distinct.n_profiles == 5 and np.all(scale[5:] == 0.0)

@@ -116,3 +116,47 @@ def test_peak_bound_never_skips_a_peak(case_bridge):
     for key in ("deflection_time", "acceleration_time"):
         np.testing.assert_allclose(getattr(b, key), getattr(a, key), rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.peak_acceleration, a.peak_acceleration, rtol=1e-9)
+
+
+def test_superposed_columns_equal_scaled_profiles(case_bridge):
+    """The model is linear in the rail (no lift-off), so the response to s times a profile
+    is the reference plus s times that profile's own part (eq. M24): integrating one
+    profile and superposing gives the peaks, points, times and history of integrating its
+    scaled copies directly."""
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(0.0), 2, seed=3)
+    scales = (1.0, 0.5, 1.7)
+    direct = harmonic_profiles(german_spectrum(0.0), 2, seed=3)
+    from railbridge.irregularity import stack_profiles
+
+    stacked = stack_profiles([direct.scaled(s) for s in scales])
+    kw = dict(integrator="exact-modal", free=0.6)
+    sys, ex, s0, pts = _setup(case_bridge, train, 62.0, stacked, 1e-3, **kw)
+    want = kernel.integrate(sys, ex, s0, pts, record=True)
+    want_short = kernel.integrate(sys, ex, s0, pts)
+    sys, ex1, s1, pts = _setup(case_bridge, train, 62.0, prof, 1e-3, **kw)
+    base = np.array([0] + [1 + k for s in scales for k in range(2)])
+    scale = np.array([1.0] + [s for s in scales for _ in range(2)])
+    got = kernel.integrate(sys, ex1, s1, pts, record=True, superposition=(base, scale))
+    got_short = kernel.integrate(sys, ex1, s1, pts, superposition=(base, scale))
+    for key in ("peak_deflection", "peak_acceleration"):
+        # rounding of the sums in a different order: 1e-13 measured
+        np.testing.assert_allclose(getattr(got, key), getattr(want, key), rtol=1e-9)
+        np.testing.assert_allclose(getattr(got_short, key), getattr(want_short, key), rtol=1e-9)
+    for key in ("deflection_point", "acceleration_point"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(want, key))
+    for key in ("deflection_time", "acceleration_time"):
+        np.testing.assert_allclose(getattr(got, key), getattr(want, key), rtol=0, atol=1e-12)
+    # the free vibration ends at the same step on the superposed columns
+    assert got_short.steps == want_short.steps < sys.n_steps
+    scale_h = np.abs(want.history).max(axis=(0, 2, 3), keepdims=True)
+    np.testing.assert_allclose(got.history / scale_h, want.history / scale_h, rtol=0, atol=1e-9)
+
+
+def test_superposition_is_checked(case_bridge):
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(0.0), 2, seed=3)
+    sys, ex, s0, pts = _setup(case_bridge, train, 62.0, prof, 1e-3)
+    for bad in ((np.array([0, 3]), np.ones(2)), (np.array([0, 1]), np.array([1.0, np.nan]))):
+        with pytest.raises(ValueError, match="superposition"):
+            kernel.integrate(sys, ex, s0, pts, superposition=bad)

@@ -263,11 +263,15 @@ def test_quick_preset_end_to_end_cli(tmp_path):
     assert (out / "fits.nc").stat().st_mtime_ns == stamp
 
 
-def test_common_random_numbers_across_systems(monkeypatch):
-    """Every system of one rail quality sees the same profiles; another quality others.
+@pytest.mark.parametrize("shared", [True, False])
+def test_common_random_numbers_across_systems(monkeypatch, shared):
+    """Every system of one rail quality sees the same profiles. With shared phases the
+    other qualities see the same phases (their profiles are multiples); without, others.
 
     A bridge runs with all its qualities as one stacked set of profiles: quality q's rows
     are its own draws, with its own spectrum's amplitudes."""
+    import dataclasses
+
     import railbridge.study as study_mod
     import railbridge.study.runner as runner_mod  # where run_bridge looks up simulate
     from railbridge.irregularity import german_spectrum, harmonic_profiles
@@ -279,19 +283,20 @@ def test_common_random_numbers_across_systems(monkeypatch):
         raise RuntimeError("captured")  # the profiles are all this test needs
 
     monkeypatch.setattr(runner_mod, "simulate", capture)
-    n = TINY.profiles
+    spec = dataclasses.replace(TINY, shared_phases=shared)
+    n = spec.profiles
     by_quality: dict[float, list] = {}
-    for system in study_mod.systems(TINY):
+    for system in study_mod.systems(spec):
         with pytest.raises(RuntimeError, match="captured"):
-            study_mod.run_system(TINY, system)
+            study_mod.run_system(spec, system)
         q = system.index[4]
         rows = seen[-1].rows(q * n, (q + 1) * n)
-        by_quality.setdefault(system.quality, []).append((system.bridge(TINY.modes).span, rows))
+        by_quality.setdefault(system.quality, []).append((system.bridge(spec.modes).span, rows))
         own = harmonic_profiles(
-            german_spectrum(system.quality, TINY.wavelengths),
+            german_spectrum(system.quality, spec.wavelengths),
             n,
-            TINY.harmonics,
-            np.random.SeedSequence(TINY.seed, spawn_key=(q,)),
+            spec.harmonics,
+            np.random.SeedSequence(spec.seed, spawn_key=(0 if shared else q,)),
         )
         np.testing.assert_array_equal(rows.phase, own.phase)
         np.testing.assert_array_equal(rows.amplitude, np.broadcast_to(own.amplitude, own.phase.shape))
@@ -299,7 +304,8 @@ def test_common_random_numbers_across_systems(monkeypatch):
     for runs in by_quality.values():
         assert sorted(span for span, _ in runs) == [15.0, 25.0]
         np.testing.assert_array_equal(runs[0][1].phase, runs[1][1].phase)  # identical random phases
-    assert not np.array_equal(by_quality[0.5][0][1].phase, by_quality[1.0][0][1].phase)  # independent
+    same = np.array_equal(by_quality[0.5][0][1].phase, by_quality[1.0][0][1].phase)
+    assert same == shared  # shared, or independent
 
 
 def test_complete_store_opens_without_a_warning(tmp_path):
@@ -326,9 +332,12 @@ def test_complete_store_opens_without_a_warning(tmp_path):
     assert verify_store(tmp_path / "s.zarr")["problems"] == []
 
 
-def test_stacked_qualities_give_each_quality_its_own_results():
+@pytest.mark.parametrize("shared", [True, False])
+def test_stacked_qualities_give_each_quality_its_own_results(shared):
     """A bridge run with all qualities stacked as one set of profiles (what a study does)
-    gives every quality the peaks of its own separate run, to rounding."""
+    gives every quality the peaks of its own separate run, to rounding: with shared
+    phases the qualities are integrated once and superposed (eq. M24)."""
+    import dataclasses
     import warnings
 
     from railbridge.irregularity import german_spectrum, harmonic_profiles, stack_profiles
@@ -336,7 +345,7 @@ def test_stacked_qualities_give_each_quality_its_own_results():
     from railbridge.study.spec import bridge_profiles
     from railbridge.trains import get_train
 
-    spec = TINY
+    spec = dataclasses.replace(TINY, shared_phases=shared)
     from railbridge.study import systems
 
     bridge = systems(spec)[0].bridge(spec.modes)
@@ -346,7 +355,7 @@ def test_stacked_qualities_give_each_quality_its_own_results():
             german_spectrum(a, spec.wavelengths),
             spec.profiles,
             spec.harmonics,
-            np.random.SeedSequence(spec.seed, spawn_key=(q,)),
+            np.random.SeedSequence(spec.seed, spawn_key=(0 if shared else q,)),
         )
         for q, a in enumerate(spec.qualities)
     ]
@@ -362,6 +371,8 @@ def test_stacked_qualities_give_each_quality_its_own_results():
                 np.testing.assert_allclose(  # rounding only: 1e-14 measured
                     together[var].values[:, q * n : (q + 1) * n], alone[var].values, rtol=1e-11
                 )
+            for var in ("peak_deflection_position", "peak_acceleration_position"):
+                np.testing.assert_array_equal(together[var].values[:, q * n : (q + 1) * n], alone[var].values)
 
 
 def test_study_plan_through_the_entry_point():
@@ -389,3 +400,18 @@ def test_plan_terms():
     bridges = [s for s in systems(spec) if s.index[4] == 0]
     core = sum(system_steps(spec, s) / rates[f"{s.span:g}"] + p["setup_seconds_per_system"] for s in bridges)
     assert p["projected_seconds"] == pytest.approx(core * 1.02, rel=1e-9)
+
+
+def test_shared_phases_in_files_and_old_stores(tmp_path):
+    """Studies share the phases across qualities by default; a study file can turn it off,
+    and a spec written before the option existed (no key) reads as independent phases."""
+    import json
+
+    assert load_study("paper").shared_phases and TINY.shared_phases
+    f = tmp_path / "s.toml"
+    f.write_text(TINY_TOML.replace("qualities = [1.0]", "qualities = [0.0, 1.0]\nshared_phases = false"))
+    assert load_study(f).shared_phases is False
+    old = json.loads(TINY.to_json())
+    del old["shared_phases"]
+    assert StudySpec.from_json(json.dumps(old)).shared_phases is False
+    assert StudySpec.from_json(TINY.to_json()) == TINY

@@ -362,13 +362,21 @@ def test_cli_status_and_verify_of_a_tampered_store_exit_without_traceback(store)
 
 
 @pytest.mark.parametrize(
-    "change", [{"seed": 1}, {"resamples": 60}, {"qualities": (0.5,)}, {"profiles": MIN_PROFILES + 2}]
+    "change",
+    [
+        {"seed": 1},
+        {"resamples": 60},
+        {"qualities": (0.5,)},
+        {"profiles": MIN_PROFILES + 2},
+        {"shared_phases": False},
+    ],
 )
 def test_resume_with_a_different_spec_is_refused(store, change):
     before = (store / ".zattrs").read_text()
     with pytest.raises(ValueError, match="the store holds a different study") as exc:
         run_study(dataclasses.replace(SPEC, **change), store, workers=1)
     assert str(store) in str(exc.value) and "\n" not in str(exc.value)
+    assert f"{next(iter(change))} = " in str(exc.value)  # names what differs
     assert (store / ".zattrs").read_text() == before
     assert study_status(store)["complete"]
     assert not study._lock_path(store).exists()

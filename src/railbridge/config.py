@@ -457,6 +457,7 @@ class GridConfig(_Strict):
     qualities: Annotated[list[Annotated[float, Field(ge=0, le=1)]] | None, Unit("a in [0, 1]")] = Field(
         None, min_length=1
     )
+    shared_phases: bool | None = None
 
     @field_validator("spans", mode="before")
     @classmethod
@@ -536,6 +537,8 @@ class StudyConfig(_Strict):
             upd["additional_damping"] = g.additional_damping
         if g.qualities is not None:
             upd["qualities"] = tuple(float(q) for q in g.qualities)
+        if g.shared_phases is not None:
+            upd["shared_phases"] = g.shared_phases
         if self.train.file is not None:
             raise InputError("train.file: studies use built-in trains (train.name)")
         if self.train.name is not None:

@@ -43,6 +43,7 @@ __all__ = [
     "TabulatedProfile",
     "harmonic_profiles",
     "stack_profiles",
+    "proportional_profiles",
     "read_profile_csv",
     "profile_std",
 ]
@@ -326,6 +327,51 @@ def stack_profiles(parts: Sequence[HarmonicProfiles]) -> HarmonicProfiles:
         raise InputError("stack_profiles: the profiles must share their frequencies", key="profiles")
     rows = [np.broadcast_to(p.amplitude, p.phase.shape) for p in parts]
     return HarmonicProfiles(omega, np.concatenate(rows), np.concatenate([p.phase for p in parts]))
+
+
+def proportional_profiles(
+    profiles: HarmonicProfiles, rtol: float = 1e-12
+) -> tuple[HarmonicProfiles, np.ndarray, np.ndarray]:
+    """The distinct profiles of a set, and each profile as a multiple of one of them.
+
+    Profiles with the same phases whose amplitudes are proportional (to ``rtol`` of the
+    largest) are multiples of each other: ``r_p = scale[p] r_base[index[p]]``, as the
+    rail qualities of a study are when they share their phases (the German PSD's
+    qualities differ only in ``Qr``). A model linear in the rail responds to them
+    by superposition, so they need to be integrated only once.
+
+    Returns
+    -------
+    distinct : HarmonicProfiles
+        The profiles that are not multiples of an earlier one, in their order.
+    index : numpy.ndarray (P,) of int
+        The row of ``distinct`` each profile is a multiple of.
+    scale : numpy.ndarray (P,)
+        The factor; 1 exactly for the distinct profiles themselves.
+    """
+    P = profiles.n_profiles
+    amp = np.broadcast_to(profiles.amplitude, profiles.phase.shape)
+    index = np.arange(P)
+    scale = np.ones(P)
+    if P > 1:
+        _, first, group = np.unique(profiles.phase, axis=0, return_index=True, return_inverse=True)
+        for p in np.flatnonzero(first[group.ravel()] != np.arange(P)):
+            b = first[group.ravel()[p]]
+            norm = float(amp[b] @ amp[b])
+            if norm == 0.0:
+                continue
+            s = float(amp[p] @ amp[b]) / norm
+            if np.max(np.abs(amp[p] - s * amp[b])) <= rtol * np.max(np.abs(amp[p])):
+                index[p], scale[p] = b, s
+    keep = np.flatnonzero(index == np.arange(P))
+    row = np.full(P, -1)
+    row[keep] = np.arange(keep.size)
+    distinct = HarmonicProfiles(
+        profiles.omega,
+        profiles.amplitude if profiles.amplitude.ndim == 1 else profiles.amplitude[keep],
+        profiles.phase[keep],
+    )
+    return distinct, row[index], scale
 
 
 @dataclass(frozen=True)

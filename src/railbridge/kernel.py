@@ -31,8 +31,10 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``solve_modes``        (M13)      S^ q'' = b^ with the factors of ``factorize``
 ``correct_vehicle``    (M13, M11) y0'' = g - X q''; y0 = y0~ + dt^2/4 y0'', y0' = y0'~ + dt/2 y0''
 ``correct_modes``      (M11)      q = q~ + beta q'', q' = q'~ + gamma q''
+``superpose``          (M24)      the output columns' q, q'' (and q' for M17) from the
+                                  integrated ones, when profiles are multiples of another
 ``update_peaks``       (M15-M16,  running max |w| and |w''| over the points, searched only for
-                       M20)       profiles whose bound B exceeds their running peak, refined
+                       M20)       columns whose bound B exceeds their running peak, refined
                                   between samples by a parabola (``parabola_peak``)
 *per run*
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
@@ -154,6 +156,8 @@ class Peaks(NamedTuple):
     """Running peaks per profile and the evaluation points (eqs. M15-M16, M20)."""
 
     shapes: np.ndarray  # (K, N) phi_n(x_k), points symmetric about midspan
+    half: np.ndarray  # (max(N, 6), (K + 1) // 2) phi_n(x_k) of the first half, point by point
+    sums: np.ndarray  # (2, (K + 1) // 2) scratch: the symmetric and antisymmetric sums
     phi_max: np.ndarray  # (N,) max_k |phi_n(x_k)| (the bound's coefficients)
     w: np.ndarray  # (P,) largest sample of |w| [m]
     a: np.ndarray  # (P,) largest sample of |w''| [m/s^2]
@@ -206,7 +210,25 @@ class Work(NamedTuple):
     yw: np.ndarray  # (P,) wheel displacement predictor
     dyw: np.ndarray  # (P,) wheel velocity predictor
     e: np.ndarray  # (P,) axle force predictor
-    bound: np.ndarray  # (2, P) peak bounds (deflection, acceleration)
+    bound: np.ndarray  # (2, P_out) peak bounds (deflection, acceleration) of the output columns
+
+
+class Mix(NamedTuple):
+    """The output columns as superpositions of the integrated ones (eq. M24).
+
+    Output column j is ``c_0 + s_j (c_b - c_0)`` of the integrated columns c (``c_0`` the
+    perfect rail, ``b = base[j]``, ``s = scale[j]``); ``s = 1`` copies ``c_b``. The peaks
+    are searched on the output columns ``q``, ``dq``, ``ddq``, which are the state's own
+    arrays when every output column is integrated (``active`` False).
+    """
+
+    active: bool
+    base: np.ndarray  # (P_out,) integrated column of each output column
+    scale: np.ndarray  # (P_out,) its factor s
+    runs: np.ndarray  # (R, 3) stretches (j0, j1, b0) of consecutive columns, one factor
+    q: np.ndarray  # (N, P_out)
+    dq: np.ndarray
+    ddq: np.ndarray
 
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -544,27 +566,79 @@ def correct_modes(cf: Coefficients, st: State, wk: Work) -> None:
 
 
 @_stage
-def peak_over_points(shapes: np.ndarray, q: np.ndarray, p: int) -> tuple[float, int]:
-    """``max_k |sum_n phi_n(x_k) q_n|`` for profile p and the point where it occurs (M15).
+def superpose(runs: np.ndarray, scale: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """The output columns ``out[:, j] = x_0 + s_j (x_b - x_0)`` of the modal state ``x``
+    (eq. M24); ``s_j = 1`` copies ``x_b`` exactly. ``runs`` lists the stretches
+    ``(j0, j1, b0)`` of output columns ``j0 <= j < j1`` with ``b = b0 + j - j0`` and one
+    factor, so that the loops run over contiguous columns."""
+    for r in range(runs.shape[0]):
+        j0, j1, b0 = runs[r, 0], runs[r, 1], runs[r, 2]
+        s = scale[j0]
+        off = b0 - j0
+        for n in range(x.shape[0]):
+            if s == 1.0:
+                for j in range(j0, j1):
+                    out[n, j] = x[n, j + off]
+            else:
+                x0 = x[n, 0]
+                for j in range(j0, j1):
+                    out[n, j] = x0 + s * (x[n, j + off] - x0)
+
+
+@_stage
+def pair_sums(half: np.ndarray, sums: np.ndarray, q: np.ndarray, p: int) -> float:
+    """``max_k |sum_n phi_n(x_k) q_n|`` for profile p over the points (M15), leaving the
+    symmetric and antisymmetric sums of each mirror pair in ``sums``.
 
     The points are symmetric about midspan and odd (even) modes are symmetric
     (antisymmetric), so a mirror pair holds ``S + A`` and ``S - A``: the pair's
-    maximum is ``|S| + |A|``, on the side where S and A have the same sign.
+    maximum is ``|S| + |A|``, on the side where S and A have the same sign. Up to six
+    modes (``half`` padded with zero rows) the pairs are one loop over the points that
+    vectorises, each sum over the modes in order; more modes take a loop per mode.
     """
-    K, N = shapes.shape
-    best, at = -1.0, 0
-    for k in range((K + 1) // 2):
-        s = 0.0
-        anti = 0.0
+    N = q.shape[0]
+    H = half.shape[1]
+    sym, anti = sums[0], sums[1]
+    if half.shape[0] == 6:
+        q0 = q[0, p]
+        q1 = q[1, p] if N > 1 else 0.0
+        q2 = q[2, p] if N > 2 else 0.0
+        q3 = q[3, p] if N > 3 else 0.0
+        q4 = q[4, p] if N > 4 else 0.0
+        q5 = q[5, p] if N > 5 else 0.0
+        for k in range(H):
+            sym[k] = half[0, k] * q0 + half[2, k] * q2 + half[4, k] * q4
+            anti[k] = half[1, k] * q1 + half[3, k] * q3 + half[5, k] * q5
+    else:
+        for k in range(H):
+            sym[k] = 0.0
+            anti[k] = 0.0
         for n in range(0, N, 2):
-            s += shapes[k, n] * q[n, p]
+            qn = q[n, p]
+            for k in range(H):
+                sym[k] += half[n, k] * qn
         for n in range(1, N, 2):
-            anti += shapes[k, n] * q[n, p]
-        val = abs(s) + abs(anti)
-        if val > best:
-            best = val
-            at = k if s * anti >= 0.0 else K - 1 - k
-    return best, at
+            qn = q[n, p]
+            for k in range(H):
+                anti[k] += half[n, k] * qn
+    best = 0.0
+    for k in range(H):
+        best = max(best, abs(sym[k]) + abs(anti[k]))
+    return best
+
+
+@_stage
+def best_point(sums: np.ndarray, K: int) -> int:
+    """The point of the largest pair in ``sums`` (the first, if tied): of the pair, the
+    one where S and A have the same sign."""
+    sym, anti = sums[0], sums[1]
+    best, at = -1.0, 0
+    for k in range(sym.shape[0]):
+        v = abs(sym[k]) + abs(anti[k])
+        if v > best:
+            best = v
+            at = k
+    return at if sym[at] * anti[at] >= 0.0 else K - 1 - at
 
 
 parabola_peak = _jit(_parabola_peak)
@@ -579,7 +653,9 @@ def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
 
 
 @_stage
-def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, wk: Work) -> None:
+def update_peaks(
+    t: float, crossing: bool, refine: bool, pk: Peaks, q: np.ndarray, ddq: np.ndarray, bound: np.ndarray
+) -> None:
     """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20).
 
     The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
@@ -589,7 +665,8 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
     at the same point (M20), unless one of the three is at a support crossing
     (``crossing`` now, ``not refine`` for the sample before).
     """
-    N, P = st.q.shape
+    N, P = q.shape
+    K = pk.shapes.shape[0]
     for p in range(P):  # the sample after the largest one has come: refine
         if pk.w_pending[p] and not crossing:
             pk.w_peak[p] = parabola_peak(
@@ -598,7 +675,7 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
                 pk.w_time[p],
                 pk.w[p],
                 t,
-                value_at(pk.shapes, st.q, pk.w_point[p], p),
+                value_at(pk.shapes, q, pk.w_point[p], p),
             )
         pk.w_pending[p] = False
         if pk.a_pending[p] and not crossing:
@@ -608,10 +685,10 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
                 pk.a_time[p],
                 pk.a[p],
                 t,
-                value_at(pk.shapes, st.ddq, pk.a_point[p], p),
+                value_at(pk.shapes, ddq, pk.a_point[p], p),
             )
         pk.a_pending[p] = False
-    bw, ba = wk.bound[0], wk.bound[1]
+    bw, ba = bound[0], bound[1]
     for p in range(P):
         bw[p] = 0.0
         ba[p] = 0.0
@@ -619,15 +696,16 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
         # The factor covers rounding: the bound must never fall below a computed peak.
         c = pk.phi_max[n] * (1.0 + 1e-12)
         for p in range(P):
-            bw[p] += c * abs(st.q[n, p])
-            ba[p] += c * abs(st.ddq[n, p])
+            bw[p] += c * abs(q[n, p])
+            ba[p] += c * abs(ddq[n, p])
     # Deflection and acceleration are written out rather than shared through a helper:
     # a call per quantity here (or nested per-quantity tuples) made the kernel 20-28 %
     # slower in benchmarks/bench_kernel.py.
     for p in range(P):
         if bw[p] > pk.w[p]:
-            val, at = peak_over_points(pk.shapes, st.q, p)
+            val = pair_sums(pk.half, pk.sums, q, p)
             if val > pk.w[p]:
+                at = best_point(pk.sums, K)
                 pk.w[p] = pk.w_peak[p] = val
                 pk.w_point[p] = at
                 pk.w_time[p] = t
@@ -635,8 +713,9 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
                 pk.w_t_before[p] = pk.t_last[0]
                 pk.w_pending[p] = refine
         if ba[p] > pk.a[p]:
-            val, at = peak_over_points(pk.shapes, st.ddq, p)
+            val = pair_sums(pk.half, pk.sums, ddq, p)
             if val > pk.a[p]:
+                at = best_point(pk.sums, K)
                 pk.a[p] = pk.a_peak[p] = val
                 pk.a_point[p] = at
                 pk.a_time[p] = t
@@ -645,19 +724,19 @@ def update_peaks(t: float, crossing: bool, refine: bool, pk: Peaks, st: State, w
                 pk.a_pending[p] = refine
     for n in range(N):
         for p in range(P):
-            pk.q_last[n, p] = st.q[n, p]
-            pk.ddq_last[n, p] = st.ddq[n, p]
+            pk.q_last[n, p] = q[n, p]
+            pk.ddq_last[n, p] = ddq[n, p]
 
 
 @_stage
-def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> bool:
+def free_vibration_below_peaks(md: Modes, q: np.ndarray, dq: np.ndarray, pk: Peaks, zeta: float) -> bool:
     """True when no future free vibration can exceed any profile's running peaks (eq. M17).
 
     With no axle on the bridge each mode vibrates freely and its energy
     ``(q'^2 + omega^2 q^2) / 2`` cannot grow (exactly, and for both integrators), so
     ``|q| <= A = sqrt(q^2 + (q' / omega)^2)`` and ``|q''| <= (1 + 2 zeta) omega^2 A`` from now on.
     """
-    N, P = st.q.shape
+    N, P = q.shape
     for p in range(P):
         if pk.w_pending[p] or pk.a_pending[p]:
             return False
@@ -665,7 +744,7 @@ def free_vibration_below_peaks(md: Modes, st: State, pk: Peaks, zeta: float) -> 
         ba = 0.0
         for n in range(N):
             w2 = md.k[n] / md.m
-            amp = math.sqrt(st.q[n, p] ** 2 + st.dq[n, p] ** 2 / w2)
+            amp = math.sqrt(q[n, p] ** 2 + dq[n, p] ** 2 / w2)
             bw += pk.phi_max[n] * amp
             ba += pk.phi_max[n] * (1.0 + 2.0 * zeta) * w2 * amp
         if bw * (1.0 + 1e-12) > pk.w[p] or ba * (1.0 + 1e-12) > pk.a[p]:
@@ -825,6 +904,7 @@ def substep(
     pk: Peaks,
     op: Operator,
     wk: Work,
+    mx: Mix,
 ) -> None:
     """One (sub-)step ``t - h -> t``: the operator, then the profile stages."""
     build_operator(t, h, v, first, last, md, cf, vh, ax, rl, op)
@@ -844,7 +924,10 @@ def substep(
     for j in range(first, last):
         correct_vehicle(j, h, vh, op, st, wk)
     correct_modes(cf, st, wk)
-    update_peaks(t, crossing, refine, pk, st, wk)
+    if mx.active:
+        superpose(mx.runs, mx.scale, st.q, mx.q)
+        superpose(mx.runs, mx.scale, st.ddq, mx.ddq)
+    update_peaks(t, crossing, refine, pk, mx.q, mx.ddq, wk.bound)
     pk.t_last[0] = t
     pk.last_crossing[0] = crossing
 
@@ -886,6 +969,7 @@ def run(
     pk: Peaks,
     op: Operator,
     wk: Work,
+    mx: Mix,
     hist: np.ndarray,
     rec_every: int,
     limit: float,
@@ -939,7 +1023,7 @@ def run(
             elif not cf_regular:
                 copy_coefficients(regular, cf)
                 cf_regular = True
-            substep(tb, h, crossing, v, first, last, md, cf, vh, ax, rl, st, pk, op, wk)
+            substep(tb, h, crossing, v, first, last, md, cf, vh, ax, rl, st, pk, op, wk, mx)
             ta = tb
         if (step % 64 == 0 or step == n_steps) and not finite_and_bounded(st.q, limit):
             return step, step
@@ -948,7 +1032,9 @@ def run(
         if rec_every == 0 and first == V and step % 16 == 0:
             if not finite_and_bounded(st.q, limit):
                 return step, step
-            if free_vibration_below_peaks(md, st, pk, zeta):
+            if mx.active:
+                superpose(mx.runs, mx.scale, st.dq, mx.dq)
+            if free_vibration_below_peaks(md, mx.q, mx.dq, pk, zeta):
                 return 0, step
     return 0, n_steps
 
@@ -1003,11 +1089,18 @@ def _regular_coefficients(sys: CoupledSystem) -> Coefficients:
     return Coefficients(pred, beta, gamma, d_inv)
 
 
-def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], st: State) -> Peaks:
-    """The peak tracking state; its result arrays are those of ``out``, filled in place."""
-    P = st.q.shape[1]
+def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], mx: Mix) -> Peaks:
+    """The peak tracking state of the output columns; its result arrays are those of
+    ``out``, filled in place."""
+    P = mx.q.shape[1]
+    first = shapes[: (shapes.shape[0] + 1) // 2].T
+    # padded to six modes for the vectorised search (zero rows add nothing)
+    half = np.zeros((max(6, first.shape[0]), first.shape[1]))
+    half[: first.shape[0]] = first
     return Peaks(
         shapes,
+        half,
+        np.zeros((2, half.shape[1])),
         np.abs(shapes).max(axis=0),
         np.zeros(P),
         np.zeros(P),
@@ -1023,8 +1116,8 @@ def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], st: State) -> 
         np.zeros(P),
         np.zeros(P, np.bool_),
         np.zeros(P, np.bool_),
-        st.q.copy(),
-        st.ddq.copy(),
+        mx.q.copy(),
+        mx.ddq.copy(),
         np.zeros(1),
         np.zeros(1, np.bool_),
     )
@@ -1050,7 +1143,7 @@ def _operator_arrays(sys: CoupledSystem) -> Operator:
     )
 
 
-def _work_arrays(sys: CoupledSystem, P: int) -> Work:
+def _work_arrays(sys: CoupledSystem, P: int, p_out: int) -> Work:
     """Scratch arrays for one step, allocated once."""
     N, NI = sys.n_modes, sys.n_internal
     return Work(
@@ -1064,8 +1157,29 @@ def _work_arrays(sys: CoupledSystem, P: int) -> Work:
         np.empty(P),
         np.empty(P),
         np.empty(P),
-        np.empty((2, P)),
+        np.empty((2, p_out)),
     )
+
+
+def _mix(st: State, superposition: tuple[np.ndarray, np.ndarray] | None) -> Mix:
+    """The output columns (eq. M24): the integrated ones themselves, or superpositions."""
+    if superposition is None:
+        P = st.q.shape[1]
+        return Mix(False, np.arange(P), np.ones(P), np.zeros((0, 3), np.int64), st.q, st.dq, st.ddq)
+    base = np.ascontiguousarray(superposition[0], np.int64)
+    scale = np.ascontiguousarray(superposition[1], float)
+    if base.ndim != 1 or base.shape != scale.shape or base.size == 0:
+        raise ValueError("superposition: base and scale must be two 1-D arrays of the same length")
+    if base.min() < 0 or base.max() >= st.q.shape[1] or not np.all(np.isfinite(scale)):
+        raise ValueError("superposition: base must index the integrated columns, scale be finite")
+    # the start state's output columns, as ``superpose`` forms them in the run
+    arrays = [np.where(scale == 1.0, x[:, base], x[:, :1] + scale * (x[:, base] - x[:, :1])) for x in st[:3]]
+    # a new stretch wherever the base does not advance by one or the factor changes
+    cut = np.flatnonzero((np.diff(base) != 1) | (np.diff(scale) != 0.0)) + 1
+    j0 = np.concatenate([[0], cut])
+    j1 = np.concatenate([cut, [base.size]])
+    runs = np.stack([j0, j1, base[j0]], axis=1).astype(np.int64)
+    return Mix(True, base, scale, runs, *(np.ascontiguousarray(a) for a in arrays))
 
 
 def integrate(
@@ -1074,6 +1188,7 @@ def integrate(
     state0: InitialState,
     points: np.ndarray,
     record: bool = False,
+    superposition: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PeakResult:
     """Integrate all profiles of one speed with the compiled kernel.
 
@@ -1089,11 +1204,16 @@ def integrate(
         Evaluation points for the peaks [m], symmetric about midspan.
     record : bool
         Also return the modal history ``history[step, (q, q', q''), mode, profile]``.
+    superposition : (base, scale), optional
+        Output columns as superpositions of the integrated ones (eq. M24): output column
+        j is ``c_0 + scale[j] (c_base[j] - c_0)``, column 0 being the perfect rail. The
+        model is linear in the rail, so this is the response to ``scale[j]`` times the
+        profile of column ``base[j]``. Default: the integrated columns themselves.
 
     Returns
     -------
     PeakResult
-        Peak deflection [m] and acceleration [m/s^2] per column, the index of the point
+        Peak deflection [m] and acceleration [m/s^2] per output column, the index of the point
         and the time [s] where each occurred, the steps integrated (fewer than
         ``sys.n_steps`` when the free vibration ended early) and, if recorded, the history.
     """
@@ -1104,8 +1224,9 @@ def integrate(
     dt = sys.dt
     st = _initial_state(sys, state0)
     regular = _regular_coefficients(sys)
-    out = empty_peaks(P)
-    pk = _peak_buffers(np.ascontiguousarray(sys.mode_shapes(points)), out, st)
+    mx = _mix(st, superposition)
+    out = empty_peaks(mx.q.shape[1])
+    pk = _peak_buffers(np.ascontiguousarray(sys.mode_shapes(points)), out, mx)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     bad, done = run(
         float(sys.speed),
@@ -1123,7 +1244,8 @@ def integrate(
         st,
         pk,
         _operator_arrays(sys),
-        _work_arrays(sys, P),
+        _work_arrays(sys, P, mx.q.shape[1]),
+        mx,
         hist,
         1 if record else 0,
         divergence_limit(sys),
@@ -1133,4 +1255,8 @@ def integrate(
             f"integration diverged or became non-finite at t = {bad * dt:.4g} s "
             f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)"
         )
+    if record and mx.active:
+        h0 = hist[..., :1]
+        hb = hist[..., mx.base]
+        hist = np.where(mx.scale == 1.0, hb, h0 + mx.scale * (hb - h0))
     return PeakResult(**out, steps=done, history=hist if record else None)

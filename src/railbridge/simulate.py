@@ -2,7 +2,8 @@
 
 Every speed is an independent run of the batched kernel that integrates all
 profiles and the perfect-rail reference together; speeds run in parallel
-threads (the kernel releases the GIL).
+threads (the kernel releases the GIL). Profiles that are multiples of another (rail
+qualities sharing their phases) are integrated once and superposed (eq. M24).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import os
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 import xarray as xr
@@ -21,13 +23,14 @@ from . import kernel
 from .bridge import Bridge
 from .errors import InputError
 from .eurocode import resolved_frequency_limit
-from .irregularity import HarmonicProfiles, TabulatedProfile
+from .irregularity import HarmonicProfiles, TabulatedProfile, proportional_profiles
 from .options import DEFAULT_INTEGRATOR, DEFAULTS
 from .system import (
     PeakResult,
     WheelInput,
     auto_time_step,
     build_system,
+    empty_peaks,
     initial_state,
     integrate_numpy,
     wheel_input,
@@ -160,17 +163,20 @@ def simulate(
     notes += numerics
     x_min, x_max = track_range(bridge, run_train, approach, float(vs.max() * dts.max()))
     h = _grid_step(run_profiles)
-    batches = _batches(run_profiles, batch)
-    inputs = [wheel_input(b, x_min, x_max, h, reference=(k == 0)) for k, b in enumerate(batches)]
+    plans = integration_batches(run_profiles, batch, backend)
+    inputs = [wheel_input(c.profiles, x_min, x_max, h, reference=c.reference) for c in plans]
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
 
     def one(k: int) -> list[PeakResult]:
         sys = build_system(bridge, run_train, vs[k], dts[k], approach, free_vibration, integrator)
         res = []
-        for b, ex in zip(batches, inputs, strict=True):
-            state0 = initial_state(sys, b, ex, reference=(ex is inputs[0]))
-            res.append(integrate(sys, ex, state0, x_pts))
-        return res
+        for c, ex in zip(plans, inputs, strict=True):
+            state0 = initial_state(sys, c.profiles, ex, reference=c.reference)
+            if c.superposition is None:
+                res.append(integrate(sys, ex, state0, x_pts))
+            else:
+                res.append(kernel.integrate(sys, ex, state0, x_pts, superposition=c.superposition))
+        return res if plans[0].outputs is None else [_gather_superposed(res, plans, n_prof)]
 
     order = np.argsort(vs)  # slow speeds (long runs) first balances the threads
     results: list = [None] * vs.size
@@ -413,6 +419,49 @@ def _batches(profiles: Profiles, batch: int) -> list:
     for s in range(0, max(profiles.n_profiles, 1), batch):
         out.append(profiles.rows(s, s + batch))
     return out
+
+
+class Batch(NamedTuple):
+    """Profiles integrated together in one kernel call."""
+
+    profiles: Profiles  # the integrated profiles
+    reference: bool  # column 0 is the perfect rail
+    superposition: tuple[np.ndarray, np.ndarray] | None  # output columns (eq. M24), if any
+    outputs: np.ndarray | None  # the profiles (indices into the set) of those columns
+
+
+def integration_batches(profiles: Profiles, batch: int = 256, backend: str = "numba") -> list[Batch]:
+    """How :func:`simulate` integrates a set of profiles: at most ``batch`` per kernel call.
+
+    Profiles that are multiples of another (:func:`railbridge.irregularity.proportional_profiles`)
+    are integrated once, with the compiled kernel, and the others superposed (eq. M24); each
+    such batch carries the perfect rail as the origin of its superposition. Otherwise the
+    profiles are integrated as they are, the reference with the first batch.
+    """
+    if backend == "numba" and isinstance(profiles, HarmonicProfiles) and profiles.n_profiles > 1:
+        distinct, which, factor = proportional_profiles(profiles)
+        if distinct.n_profiles < profiles.n_profiles:
+            out = []
+            for lo in range(0, distinct.n_profiles, batch):
+                rows = distinct.rows(lo, lo + batch)
+                outs = np.flatnonzero((which >= lo) & (which < lo + rows.n_profiles))
+                base = np.concatenate([[0], which[outs] - lo + 1])
+                scale = np.concatenate([[1.0], factor[outs]])
+                out.append(Batch(rows, True, (base, scale), outs))
+            return out
+    return [Batch(b, k == 0, None, None) for k, b in enumerate(_batches(profiles, batch))]
+
+
+def _gather_superposed(results: list[PeakResult], plans: list[Batch], n_prof: int) -> PeakResult:
+    """One result with the reference in column 0 and every profile in its own order."""
+    out = empty_peaks(n_prof + 1)
+    for r, c in zip(results, plans, strict=True):
+        assert c.outputs is not None
+        for key, arr in out.items():
+            arr[1 + c.outputs] = getattr(r, key)[1:]
+    for key, arr in out.items():
+        arr[0] = getattr(results[0], key)[0]
+    return PeakResult(**out, steps=max(r.steps for r in results), history=None)
 
 
 def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) -> xr.Dataset:

@@ -62,7 +62,7 @@ def plan(
             step_cache[key] = system_steps(spec, s)
         by_span[s.span] = by_span.get(s.span, 0) + step_cache[key]
     from .. import kernel
-    from ..simulate import _grid_step, track_range
+    from ..simulate import _grid_step, integration_batches, track_range
     from ..system import initial_state, wheel_input
 
     train = get_train(spec.train)
@@ -77,11 +77,15 @@ def plan(
     middle = at_mid[len(at_mid) // 2]
     calibrated = list(dict.fromkeys([costliest, middle, cheapest]))
     rates, setups, inits = [], [], []
+    prof = bridge_profiles(spec)
+    # The kernel calls of a study's simulate: with shared phases, the qualities' profiles
+    # integrated once and superposed.
+    batches = integration_batches(prof)
     for s in calibrated:
         bridge = s.bridge(spec.modes)
-        prof = bridge_profiles(spec)
         t0 = time.perf_counter()
-        ex = wheel_input(prof, *track_range(bridge, train, spec.approach, 1.0), _grid_step(prof))
+        track = track_range(bridge, train, spec.approach, 1.0)
+        inputs = [wheel_input(b.profiles, *track, _grid_step(prof), reference=b.reference) for b in batches]
         setups.append(time.perf_counter() - t0)
         pts = np.linspace(0.0, s.span, spec.points)
         cases = []
@@ -89,15 +93,17 @@ def plan(
             dt = auto_time_step(bridge, train, v, spec.wavelengths[0], spec.steps_per_period, spec.integrator)
             sys_ = build_system(bridge, train, v, dt, spec.approach, spec.free_vibration, spec.integrator)
             t0 = time.perf_counter()
-            cases.append((sys_, initial_state(sys_, prof, ex)))
+            for b, ex in zip(batches, inputs, strict=True):
+                cases.append((sys_, ex, initial_state(sys_, b.profiles, ex, reference=b.reference), b))
             inits.append(time.perf_counter() - t0)
-        kernel.integrate(cases[0][0], ex, cases[0][1], pts)  # compile / load the cache
+        sys_, ex, state, b = cases[0]
+        kernel.integrate(sys_, ex, state, pts, superposition=b.superposition)  # compile / load the cache
 
-        def calibrate(_: int, cases=cases, ex=ex, pts=pts) -> float:
+        def calibrate(_: int, cases=cases, pts=pts) -> float:
             t0 = time.perf_counter()
-            for sys_, state in cases:
-                kernel.integrate(sys_, ex, state, pts)
-            return sum(c[0].n_steps for c in cases) / (time.perf_counter() - t0)
+            for sys_, ex, state, b in cases:
+                kernel.integrate(sys_, ex, state, pts, superposition=b.superposition)
+            return sum(case[0].n_steps for case in cases) / len(batches) / (time.perf_counter() - t0)
 
         with ThreadPoolExecutor(n_workers) as pool:
             rates.append(float(np.mean(list(pool.map(calibrate, range(n_workers))))))

@@ -11,6 +11,7 @@ then sets its ``done`` flag; the systems of a failed task that are not done are 
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import time
 import warnings
@@ -269,8 +270,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             leftover.unlink(missing_ok=True)
         stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
         if stored.to_json() != spec.to_json():
+            a, b = json.loads(stored.to_json()), json.loads(spec.to_json())
+            keys = ", ".join(f"{k} = {a[k]!r} there, {b[k]!r} here" for k in sorted(a) if a[k] != b.get(k))
             raise ValueError(
-                f"{path}: the store holds a different study ('{stored.name}'); "
+                f"{path}: the store holds a different study ('{stored.name}': {keys}); "
                 "use another --store or the same study definition"
             )
     todo = pending(path)

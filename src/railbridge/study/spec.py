@@ -83,6 +83,13 @@ class StudySpec:
     lower and upper frequency limits, unless ``frequencies`` lists them
     explicitly (the same for every span).
 
+    ``shared_phases``: the rail qualities share their random phases, so that the profile
+    of quality a is the same realisation scaled by ``sqrt(Qr(a) / Qr(a'))`` (common random
+    numbers across the qualities; each quality's profiles are still a sample of its own
+    PSD). The model is linear in the rail, so a bridge is then integrated once for all
+    its qualities (:func:`bridge_profiles`). False draws independent phases per quality
+    (stores written before this option, which lack it, read as False).
+
     ``profiles`` must be at least :data:`MIN_PROFILES` and ``task_systems`` at least 1
     (an :class:`~railbridge.errors.InputError`, a ValueError, otherwise).
     """
@@ -97,6 +104,7 @@ class StudySpec:
     damping: tuple[str, ...] = ("steel", "prestressed", "reinforced")
     additional_damping: bool = False
     qualities: tuple[float, ...] = (0.0, 0.5, 1.0)
+    shared_phases: bool = True
     train: str = "railjet"
     model: str = DEFAULTS.model
     speeds: tuple[float, ...] = tuple(float(v) for v in range(10, 91))
@@ -145,6 +153,8 @@ class StudySpec:
     @classmethod
     def from_json(cls, text: str) -> StudySpec:
         data = json.loads(text)
+        # Stores written before the option drew independent phases per quality.
+        data.setdefault("shared_phases", False)
         for key in ("spans", "qualities", "damping", "speeds", "mass_min", "mass_max", "wavelengths"):
             data[key] = tuple(data[key])
         if data.get("frequencies") is not None:
@@ -237,10 +247,12 @@ def systems(spec: StudySpec) -> list[System]:
 def bridge_profiles(spec: StudySpec) -> HarmonicProfiles:
     """The profiles of every rail quality, stacked in quality order (``spec.profiles`` each).
 
-    Quality ``q`` draws from ``SeedSequence(spec.seed, spawn_key=(q,))``: every span, frequency,
-    mass and damping law sees the same profiles at one quality (common random numbers) and
-    the qualities see independent ones. A study simulates one bridge (span, frequency, mass,
-    damping) over all of them in one run.
+    Every span, frequency, mass and damping law sees the same profiles at one quality
+    (common random numbers). With ``spec.shared_phases`` every quality draws its phases
+    from ``SeedSequence(spec.seed, spawn_key=(0,))``, so the qualities' profiles are
+    multiples of each other and :func:`railbridge.simulate.simulate` integrates them once
+    (eq. M24); otherwise quality ``q`` draws from ``spawn_key=(q,)``, independently. A study
+    simulates one bridge (span, frequency, mass, damping) over all of them in one run.
     """
     return stack_profiles(
         [
@@ -248,7 +260,7 @@ def bridge_profiles(spec: StudySpec) -> HarmonicProfiles:
                 german_spectrum(a, spec.wavelengths),
                 spec.profiles,
                 spec.harmonics,
-                np.random.SeedSequence(spec.seed, spawn_key=(q,)),
+                np.random.SeedSequence(spec.seed, spawn_key=(0 if spec.shared_phases else q,)),
             )
             for q, a in enumerate(spec.qualities)
         ]
