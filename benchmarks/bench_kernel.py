@@ -4,9 +4,10 @@ Prints, in one run: the kernel's profile-steps per second on the case-study brid
 (Railjet-like train, 150 profiles + reference, a few speeds, one thread); the cost of a step
 split into its fixed part (independent of the profiles: the operator, the calls) and its
 part per profile, from runs with 8, 151 and 451 columns (451: a study's three rail qualities
-of 150 profiles); and its speed-up over :func:`railbridge.system.integrate_numpy` (the plain
-dense Newmark path, one analysis at a time) on a few short analyses, so the gain is a ratio
-measured on this machine today.
+of 150 profiles); the step of those three qualities when their profiles share phases and
+are superposed from 151 integrated columns (eq. M24); and its speed-up over
+:func:`railbridge.system.integrate_numpy` (the plain dense Newmark path, one analysis at a
+time) on a few short analyses, so the gain is a ratio measured on this machine today.
 
 Usage: python benchmarks/bench_kernel.py [--repeats 3] [--integrator exact-modal]
 """
@@ -83,6 +84,24 @@ def main() -> None:
         "cost of a step (68 m/s): "
         + ", ".join(f"{c} columns {t * 1e6:.1f} us" for c, t in per_step.items())
         + f"; fixed part {fixed * 1e6:.1f} us, per column {slope * 1e9:.0f} ns"
+    )
+
+    # A study's three rail qualities with shared phases (eq. M24): 150 profiles integrated
+    # and superposed to 450, against integrating the 450 profiles directly.
+    p = harmonic_profiles(german_spectrum(1.0), 150, seed=2019)
+    sys, ex, s0 = setup(bridge, train, 68.0, p, args.integrator)
+    base = np.concatenate([[0], np.tile(np.arange(1, 151), 3)])
+    scale = np.concatenate([[1.0], np.repeat([1.0, 1.36, 1.64], 150)])
+    kernel.integrate(sys, ex, s0, pts, superposition=(base, scale))
+    best = np.inf
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        res = kernel.integrate(sys, ex, s0, pts, superposition=(base, scale))
+        best = min(best, (time.perf_counter() - t0) / res.steps)
+    print(
+        f"three qualities by superposition (68 m/s): 151 columns integrated, 451 output "
+        f"columns {best * 1e6:.1f} us per step against {per_step[451] * 1e6:.1f} us for 451 "
+        f"integrated ({per_step[451] / best:.2f}x)"
     )
 
     # Kernel vs the dense NumPy path, same inputs, one analysis per profile as that path

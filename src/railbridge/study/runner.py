@@ -16,6 +16,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -261,8 +262,13 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     require("dask.distributed", "study", "running a study")
     from dask.distributed import Client, LocalCluster, as_completed
 
+    creating = None
     if not path.exists():
-        create_store(spec, path)
+        # Written while the cluster starts (the two are independent); no task is
+        # submitted before it is done.
+        creator = ThreadPoolExecutor(1)
+        creating = creator.submit(create_store, spec, path)
+        creator.shutdown(wait=False)
     else:
         # A worker killed while writing leaves zarr's temporary ``*.partial`` file; under
         # the lock no write is in flight, so these are leftovers (zarr warns on them).
@@ -276,7 +282,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                 f"{path}: the store holds a different study ('{stored.name}': {keys}); "
                 "use another --store or the same study definition"
             )
-    todo = pending(path)
+    todo = [s.index for s in systems(spec)] if creating is not None else pending(path)
     # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
     # evenly loaded to the end. Results do not depend on the order.
     table: dict[tuple[int, ...], System] = {s.index: s for s in systems(spec)}
@@ -293,12 +299,18 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     t0 = time.perf_counter()
     if groups:
         cluster = None
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            n = workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-            client = Client(cluster)
+        try:
+            if scheduler:
+                client = Client(scheduler)
+            else:
+                n = workers or os.cpu_count() or 1
+                cluster = LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+                )
+                client = Client(cluster)
+        finally:
+            if creating is not None:
+                creating.result()  # the store's own errors surface here
         stats["cluster_seconds"] = time.perf_counter() - t0
         try:
             spec_json = spec.to_json()

@@ -157,7 +157,12 @@ def _template(spec: StudySpec) -> xr.Dataset:
         store_format=STORE_FORMAT,
         seed=spec.seed,
         complete=0,
-        seeds="profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))",
+        seeds=(
+            "profile k of every quality: SeedSequence(seed, spawn_key=(0, k)), the qualities' "
+            "profiles scaled copies (shared_phases)"
+            if spec.shared_phases
+            else "profile k of quality q: SeedSequence(seed, spawn_key=(q_index, k))"
+        ),
     )
     return ds
 
