@@ -36,7 +36,8 @@ def test_readme_toml_examples_are_valid(tmp_path):
 
 
 def test_reproduction_study_files_are_the_presets_with_fewer_profiles():
-    """docs/reproduction/*.toml: the paper's grids as run for docs/reproduction.md."""
+    """docs/reproduction/*.toml: the paper's grids as run for docs/reproduction.md (written
+    with independent phases per rail quality, before shared phases were the default)."""
     import dataclasses
 
     from railbridge.study import preset
@@ -45,5 +46,5 @@ def test_reproduction_study_files_are_the_presets_with_fewer_profiles():
     for name, base, profiles in (("paper-20", "paper", 20), ("convergence-100", "convergence", 100)):
         spec = load_study(docs / f"{name}.toml")
         assert spec.profiles == profiles and spec.name == name
-        expected = dataclasses.replace(preset(base), name=name, profiles=profiles)
+        expected = dataclasses.replace(preset(base), name=name, profiles=profiles, shared_phases=False)
         assert spec == expected

@@ -215,8 +215,6 @@ def bootstrap(
     shift = flat.mean(axis=0)
     xc = flat - shift  # centring keeps the second-moment formula accurate
     xc2 = xc * xc
-    s_cols = xc.shape[1]
-    xc_both = np.hstack([xc, xc2])  # both moments from one matrix product
     nls = default_sizes(n0) if sizes is None else np.asarray(sizes, int)
     if np.any(nls < 2):
         raise ValueError("resample sizes must be >= 2 (the sample std needs two values)")
@@ -239,8 +237,8 @@ def bootstrap(
             rows = np.repeat(np.arange(resamples) * n0, int(nl))
             counts = np.bincount(rows + idx.ravel(), minlength=resamples * n0)
             counts = counts.reshape(resamples, n0).astype(float)
-            both = counts @ xc_both / nl
-            m1, m2 = both[:, :s_cols], both[:, s_cols:]
+            m1 = counts @ xc / nl
+            m2 = counts @ xc2 / nl
         var = np.maximum(m2 - m1 * m1, 0.0) * nl / (nl - 1)
         means, stds = m1 + shift, np.sqrt(var)
         res[:, k] = means.mean(0), means.std(0, ddof=1), stds.mean(0), stds.std(0, ddof=1)
@@ -670,28 +668,20 @@ def analyse(
     stats = response_statistics(ds)
     out = xr.merge([stats, design_values(stats, pf)])
     if with_bootstrap:
-        attrs = {
-            "units": "count",
-            "definition": "smallest even Nl with s_r below the slope limit (paper §3.2)",
-            "resamples": resamples,
-            "seed": seed,
-        }
-        reasons = {q: not_estimable_reason(ds[f"peak_{q}"], MIN_BOOTSTRAP_PROFILES) for q, _ in QUANTITIES}
-        ok = [q for q, r in reasons.items() if r is None]
-        if ok:
-            # One bootstrap for the quantities together: the same draws serve both (the
-            # resampling depends only on the seed and Nl), in one matrix product per Nl.
-            stacked = xr.concat([ds[f"peak_{q}"].drop_attrs() for q in ok], dim="quantity")
-            bs = bootstrap(stacked.assign_coords(quantity=ok), resamples=resamples, seed=seed)
-            cv = convergence(bs, limits)
-            for q in ok:
-                for stat in ("mean", "std"):
-                    req = cv[f"required_{stat}s"].sel(quantity=q, drop=True)
-                    out[f"required_profiles_{stat}_{q}"] = req.assign_attrs(attrs)
-        for q, reason in reasons.items():
-            if reason is None:
-                continue
+        for q, _ in QUANTITIES:
             peaks = ds[f"peak_{q}"]
+            reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
+            attrs = {
+                "units": "count",
+                "definition": "smallest even Nl with s_r below the slope limit (paper §3.2)",
+                "resamples": resamples,
+                "seed": seed,
+            }
+            if reason is None:
+                cv = convergence(bootstrap(peaks, resamples=resamples, seed=seed), limits)
+                out[f"required_profiles_mean_{q}"] = cv["required_means"].assign_attrs(attrs)
+                out[f"required_profiles_std_{q}"] = cv["required_stds"].assign_attrs(attrs)
+                continue
             for stat in ("mean", "std"):
                 out[f"required_profiles_{stat}_{q}"] = xr.DataArray(
                     np.full((peaks.sizes["speed"], len(limits)), np.nan),
