@@ -160,3 +160,24 @@ def test_superposition_is_checked(case_bridge):
     for bad in ((np.array([0, 3]), np.ones(2)), (np.array([0, 1]), np.array([1.0, np.nan]))):
         with pytest.raises(ValueError, match="superposition"):
             kernel.integrate(sys, ex, s0, pts, superposition=bad)
+
+
+@pytest.mark.filterwarnings("ignore:.*steps per period")  # a coarse step, the same for both backends
+def test_simulate_superposed_qualities_match_the_numpy_path(case_bridge):
+    """Qualities with shared phases: the kernel integrates one of them and superposes the
+    others (eq. M24); the NumPy path integrates every profile. Same peaks to 1e-9."""
+    from railbridge.irregularity import stack_profiles
+    from railbridge.simulate import integration_batches, simulate
+
+    train = Train("two", get_train("railjet").vehicles[:2])
+    seed = np.random.SeedSequence(11, spawn_key=(0,))
+    prof = stack_profiles([harmonic_profiles(german_spectrum(a), 2, 200, seed) for a in (0.0, 0.5, 1.0)])
+    assert integration_batches(prof)[0].superposition is not None
+    assert integration_batches(prof, backend="numpy")[0].superposition is None
+    kw = dict(time_step=2e-3, approach=2.0, integrator="exact-modal")
+    a = simulate(case_bridge, train, [35.0, 80.0], prof, backend="numpy", **kw)
+    b = simulate(case_bridge, train, [35.0, 80.0], prof, backend="numba", **kw)
+    for k in ("peak_deflection", "peak_acceleration", "reference_peak_acceleration"):
+        np.testing.assert_allclose(b[k].values, a[k].values, rtol=1e-9)
+    for k in ("peak_deflection_position", "peak_acceleration_position"):
+        np.testing.assert_array_equal(b[k].values, a[k].values)

@@ -385,6 +385,7 @@ def test_study_plan_through_the_entry_point():
     assert "projected wall time:" in text
     assert "calibrated on L = 10 m, f1 = 16.93 Hz; L = 20 m, f1 = 10.08 Hz; L = 30 m, f1 = 3.15 Hz" in text
     assert "statistics and bootstrap" in text
+    assert "rail qualities integrated once and superposed (shared phases)" in text  # quick's 2 qualities
 
 
 def test_plan_terms():

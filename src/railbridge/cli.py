@@ -765,6 +765,11 @@ def study_plan(
         f"system, "
         f"all {p['workers']} cores busy; calibrated on {'; '.join(p['calibration'])}); "
         f"statistics and bootstrap {p['statistics_seconds_per_system']:.1f} s per system"
+        + (
+            "; each bridge's rail qualities integrated once and superposed (shared phases)"
+            if p["superposed_qualities"]
+            else ""
+        )
     )
     console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
 

@@ -142,6 +142,7 @@ def plan(
         "steps_per_second_one_core": rate,
         "steps_per_second_by_span": {f"{k:g}": rate_at(k) for k in sorted(by_span)},
         "calibration": [f"L = {c.span:g} m, f1 = {c.frequency:.2f} Hz" for c in calibrated],
+        "superposed_qualities": batches[0].superposition is not None,
         "workers": n_workers,
         "projected_seconds": core_seconds * (1 + overhead) / n_workers,
         "seconds_by_span": {f"{k:g}": v * (1 + overhead) / n_workers for k, v in sorted(per_span.items())},

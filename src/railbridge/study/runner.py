@@ -298,21 +298,21 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
     t0 = time.perf_counter()
     if groups:
-        cluster = None
+        cluster = client = None
         try:
-            if scheduler:
-                client = Client(scheduler)
-            else:
-                n = workers or os.cpu_count() or 1
-                cluster = LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
-                )
-                client = Client(cluster)
-        finally:
-            if creating is not None:
-                creating.result()  # the store's own errors surface here
-        stats["cluster_seconds"] = time.perf_counter() - t0
-        try:
+            try:
+                if scheduler:
+                    client = Client(scheduler)
+                else:
+                    n = workers or os.cpu_count() or 1
+                    cluster = LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+                    )
+                    client = Client(cluster)
+            finally:
+                if creating is not None:
+                    creating.result()  # the store's own errors surface here
+            stats["cluster_seconds"] = time.perf_counter() - t0
             spec_json = spec.to_json()
             n_run = len(client.scheduler_info().get("workers", {})) or 1
             # The last n_run tasks run last and alone at the end: let each use n_run threads.
@@ -345,9 +345,12 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     progress(done, total)
             stats["failed"] = len(failed)
         finally:
-            client.close()
+            if client is not None:
+                client.close()
             if cluster is not None:
                 cluster.close()
+    if creating is not None:
+        creating.result()
     stats["seconds"] = time.perf_counter() - t0
     stats["workers"] = (workers or os.cpu_count() or 1) if not scheduler else None
     _mark_complete(path)
