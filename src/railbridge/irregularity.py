@@ -355,8 +355,9 @@ def proportional_profiles(
     scale = np.ones(P)
     if P > 1:
         _, first, group = np.unique(profiles.phase, axis=0, return_index=True, return_inverse=True)
-        for p in np.flatnonzero(first[group.ravel()] != np.arange(P)):
-            b = first[group.ravel()[p]]
+        earliest = first[group.ravel()]  # the first profile with the same phases
+        for p in np.flatnonzero(earliest != np.arange(P)):
+            b = earliest[p]
             norm = float(amp[b] @ amp[b])
             if norm == 0.0:
                 continue

@@ -1161,6 +1161,13 @@ def _work_arrays(sys: CoupledSystem, P: int, p_out: int) -> Work:
     )
 
 
+def _superposed(x: np.ndarray, base: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Output columns (last axis) of ``x`` as :func:`superpose` forms them in the run (M24),
+    to the same bits: the start state, and a recorded history afterwards."""
+    x0, xb = x[..., :1], x[..., base]
+    return np.ascontiguousarray(np.where(scale == 1.0, xb, x0 + scale * (xb - x0)))
+
+
 def _mix(st: State, superposition: tuple[np.ndarray, np.ndarray] | None) -> Mix:
     """The output columns (eq. M24): the integrated ones themselves, or superpositions."""
     if superposition is None:
@@ -1172,14 +1179,13 @@ def _mix(st: State, superposition: tuple[np.ndarray, np.ndarray] | None) -> Mix:
         raise ValueError("superposition: base and scale must be two 1-D arrays of the same length")
     if base.min() < 0 or base.max() >= st.q.shape[1] or not np.all(np.isfinite(scale)):
         raise ValueError("superposition: base must index the integrated columns, scale be finite")
-    # the start state's output columns, as ``superpose`` forms them in the run
-    arrays = [np.where(scale == 1.0, x[:, base], x[:, :1] + scale * (x[:, base] - x[:, :1])) for x in st[:3]]
+    arrays = [_superposed(x, base, scale) for x in st[:3]]
     # a new stretch wherever the base does not advance by one or the factor changes
     cut = np.flatnonzero((np.diff(base) != 1) | (np.diff(scale) != 0.0)) + 1
     j0 = np.concatenate([[0], cut])
     j1 = np.concatenate([cut, [base.size]])
     runs = np.stack([j0, j1, base[j0]], axis=1).astype(np.int64)
-    return Mix(True, base, scale, runs, *(np.ascontiguousarray(a) for a in arrays))
+    return Mix(True, base, scale, runs, *arrays)
 
 
 def integrate(
@@ -1256,7 +1262,5 @@ def integrate(
             f"(L = {sys.span:g} m, v = {sys.speed:g} m/s, dt = {dt:.3g} s)"
         )
     if record and mx.active:
-        h0 = hist[..., :1]
-        hb = hist[..., mx.base]
-        hist = np.where(mx.scale == 1.0, hb, h0 + mx.scale * (hb - h0))
+        hist = _superposed(hist, mx.base, mx.scale)
     return PeakResult(**out, steps=done, history=hist if record else None)

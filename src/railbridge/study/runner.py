@@ -282,10 +282,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                 f"{path}: the store holds a different study ('{stored.name}': {keys}); "
                 "use another --store or the same study definition"
             )
-    todo = [s.index for s in systems(spec)] if creating is not None else pending(path)
+    table: dict[tuple[int, ...], System] = {s.index: s for s in systems(spec)}
+    todo = list(table) if creating is not None else pending(path)
     # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
     # evenly loaded to the end. Results do not depend on the order.
-    table: dict[tuple[int, ...], System] = {s.index: s for s in systems(spec)}
     todo.sort(key=lambda i: (-table[i].frequency, i))
     total = spec.n_systems
     per = spec.task_systems if task_systems is None else task_systems
