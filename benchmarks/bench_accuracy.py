@@ -11,7 +11,13 @@ For every analysis (system, speed, profile) the relative error of the peak defle
 the peak acceleration is computed; the script prints the worst over the whole grid and per
 system. ``--sweep`` also prints the worst errors for other step rules (for choosing one).
 
-Usage: python benchmarks/bench_accuracy.py [--profiles 20] [--cache FILE] [--sweep]
+``--holdout`` runs a second grid that played no part in choosing the rule: spans 12.5,
+17.5 and 25 m, each at its lowest EN 1991-2 frequency with the lightest mass (steel
+damping), the middle frequency with the heaviest mass (steel) and the highest frequency
+with the lightest mass (prestressed concrete damping); speeds 25-95 m/s; other profiles
+(seed 7).
+
+Usage: python benchmarks/bench_accuracy.py [--profiles 20] [--cache FILE] [--sweep] [--holdout]
 """
 
 from __future__ import annotations
@@ -46,6 +52,19 @@ def grid(spans=SPANS) -> list[Bridge]:
         zeta = damping_value(spec, span, "steel")
         for f1 in (float(frequency_lower(span)), float(frequency_upper(span))):
             out.append(Bridge(span, mass, f1, zeta, 5))
+    return out
+
+
+def holdout_grid() -> list[Bridge]:
+    """The second grid (see the module docstring)."""
+    spec = preset("paper")
+    out = []
+    for span in (12.5, 17.5, 25.0):
+        light, heavy = float(mass_values(spec, span).min()), float(mass_values(spec, span).max())
+        lo, hi = float(frequency_lower(span)), float(frequency_upper(span))
+        cases = ((lo, light, "steel"), ((lo + hi) / 2, heavy, "steel"), (hi, light, "prestressed"))
+        for f1, mass, law in cases:
+            out.append(Bridge(span, mass, f1, damping_value(spec, span, law), 5))
     return out
 
 
@@ -87,21 +106,29 @@ def errors(test: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--profiles", type=int, default=20)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/railbridge_accuracy_reference.npz"))
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/railbridge_accuracy_references.npz"))
     ap.add_argument("--sweep", action="store_true")
     ap.add_argument("--skip-auto", action="store_true")
     ap.add_argument("--bands", default="f1,30Hz,f3,fN")
     ap.add_argument("--steps", default="10,15,20,30")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--holdout", action="store_true", help="the second grid, not used to choose the rule")
     args = ap.parse_args()
+    global SPEEDS
     train = get_train("railjet")
-    profiles = harmonic_profiles(german_spectrum(1.0), args.profiles, seed=2019)
-    bridges = grid()
+    seed = 7 if args.holdout else 2019
+    if args.holdout:
+        SPEEDS = tuple(float(v) for v in range(25, 96, 10))
+    profiles = harmonic_profiles(german_spectrum(1.0), args.profiles, seed=seed)
+    bridges = holdout_grid() if args.holdout else grid()
     cache = dict(np.load(args.cache)) if args.cache.exists() else {}
     refs = []
     for b in bridges:
-        key = f"{b.span:g}_{b.frequency:.4f}_{args.profiles}"
+        # Everything the reference depends on is in the key (a change of the grid's masses
+        # once left a cache of other bridges in use).
+        key = f"{b.span:g}_{b.frequency:.4f}_{b.mass:.0f}_{b.damping:.5f}_{args.profiles}_{seed}"
+        key += f"_{SPEEDS[0]:g}"
         if key not in cache:
             t0 = time.perf_counter()
             dts = [reference_dt(b, train, v) for v in SPEEDS]

@@ -38,6 +38,21 @@ def test_auto_time_step_rule(case_bridge, railjet):
     assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (16 * 200.0))
 
 
+def test_auto_time_step_rule_for_stiff_bridges(railjet):
+    """Exact-modal (eq. M18): f_N in full up to 156.25 Hz, then 156.25 Hz (2500 steps per
+    second) until 0.75 f_N exceeds it; Newmark always resolves f_N in full."""
+    from railbridge.bridge import Bridge
+
+    stiff = Bridge(10.0, 2e5, 16.928, 0.005, 5)  # f_N = 423.2 Hz
+    assert auto_time_step(stiff, railjet, 50.0, 2.0) == pytest.approx(1 / (16 * 0.75 * 25 * 16.928))
+    newmark = auto_time_step(stiff, railjet, 50.0, 2.0, integrator="newmark")
+    assert newmark == pytest.approx(1 / (50 * 25 * 16.928))
+    middle = Bridge(20.0, 5e5, 7.2, 0.005, 5)  # f_N = 180 Hz: 12.5 steps per period
+    assert auto_time_step(middle, railjet, 50.0, 2.0) == pytest.approx(1 / 2500)
+    # An explicit n scales the whole rule.
+    assert auto_time_step(middle, railjet, 50.0, 2.0, steps_per_period=32) == pytest.approx(1 / 5000)
+
+
 def test_vehicles_start_stationary_no_startup_shock(case_bridge, railjet):
     """Integrated on the approach, the vehicles stay on the closed-form stationary response."""
     prof = harmonic_profiles(german_spectrum(1.0), 3, seed=4)

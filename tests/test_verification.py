@@ -191,17 +191,23 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
     np.testing.assert_allclose(em.peak_acceleration.values, half.peak_acceleration.values, rtol=5e-3)
 
 
-# The stiffest 10 m bridge of the EN 1991-2 band (its upper bound, 16.927 Hz) and the case study.
-@pytest.mark.parametrize(("span", "frequency"), [(10.0, frequency_upper(10.0)), (30.0, 3.15)])
-def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency):
-    """The default rule (exact-modal, 16 steps per period, eq. M18) against Newmark at a quarter
-    of the former automatic step: every single peak within 0.5 % (a subset of
-    benchmarks/bench_accuracy.py, whose whole grid gives at most 0.25 %)."""
+# The stiffest 10 m bridge of the EN 1991-2 band (its upper bound, 16.927 Hz; the relaxed
+# part of the rule, 12 steps per period of f_N), the case study (16 per period of f_N) and
+# the most sensitive bridge of the holdout grid of benchmarks/bench_accuracy.py (12.5 m,
+# 14.33 Hz, the lightest mass: 0.58 % off at 8 steps per period of f_N).
+@pytest.mark.parametrize(
+    ("span", "frequency", "mass"),
+    [(10.0, frequency_upper(10.0), 2.0e5), (30.0, 3.15, 6.0e5), (12.5, frequency_upper(12.5), 1.88e5)],
+)
+def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency, mass):
+    """The default rule (exact-modal, eq. M18) against Newmark at a quarter of the former
+    automatic step: every single peak within 0.5 % (a subset of benchmarks/bench_accuracy.py,
+    whose two grids give at most 0.26 % and 0.35 %)."""
     from railbridge.bridge import Bridge
     from railbridge.irregularity import german_spectrum, harmonic_profiles
     from railbridge.system import resolved_frequency
 
-    bridge = Bridge(span, 2e4 * span, frequency, 0.005, 5)
+    bridge = Bridge(span, mass, frequency, 0.005, 5)
     prof = harmonic_profiles(german_spectrum(1.0), 4, seed=2019)
     for v in (40.0, 80.0):
         auto = simulate(bridge, railjet, [v], prof)
@@ -262,7 +268,8 @@ def test_parabola_refinement_of_a_sampled_sine():
 def test_whole_accuracy_grid(railjet, span):
     """Speed II's accuracy target on its whole grid (slow: ``pytest -m slow``, 1-2 min
     per span on 2 cores): spans x the EN 1991-2 frequency bounds x 20-90 m/s x 20 poor-rail
-    profiles, every single peak within 0.5 % of Newmark at a quarter of its former step."""
+    profiles, every single peak within 0.5 % of Newmark at a quarter of its former step
+    (with 20 t/m; benchmarks/bench_accuracy.py runs the study's masses and a second grid)."""
     from railbridge.bridge import Bridge
     from railbridge.eurocode import frequency_lower, frequency_upper
     from railbridge.irregularity import german_spectrum, harmonic_profiles

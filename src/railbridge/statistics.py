@@ -214,31 +214,33 @@ def bootstrap(
     flat = x.values.reshape(n0, -1)
     shift = flat.mean(axis=0)
     xc = flat - shift  # centring keeps the second-moment formula accurate
-    xc2 = xc * xc
+    s_cols = flat.shape[1]
+    both = np.concatenate([xc, xc * xc], axis=1)  # first and second moments in one product
     nls = default_sizes(n0) if sizes is None else np.asarray(sizes, int)
     if np.any(nls < 2):
         raise ValueError("resample sizes must be >= 2 (the sample std needs two values)")
     root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    res = np.empty((4, nls.size, flat.shape[1]))
+    res = np.empty((4, nls.size, s_cols))
     for k, nl in enumerate(nls):
         rng = np.random.default_rng(
             np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, int(nl)))
         )
         idx = rng.integers(0, n0, size=(resamples, int(nl)))
-        if nl * 8 <= n0:  # few draws: gather directly, in blocks to bound memory
-            m1 = np.empty((resamples, flat.shape[1]))
+        # Gathering costs about Nl and the count-vector product about N0/24 row operations
+        # per resample (measured, one BLAS thread): gather only the smallest resamples.
+        if nl * 24 <= n0:  # in blocks to bound memory
+            m1 = np.empty((resamples, s_cols))
             m2 = np.empty_like(m1)
-            blk = max(1, 2**24 // max(1, int(nl) * flat.shape[1]))
+            blk = max(1, 2**24 // max(1, int(nl) * s_cols))
             for s0 in range(0, resamples, blk):
                 g = xc[idx[s0 : s0 + blk]]  # (k, Nl, S)
                 m1[s0 : s0 + blk] = g.mean(axis=1)
                 m2[s0 : s0 + blk] = (g * g).mean(axis=1)
-        else:  # many draws: a resample is a count vector; one matrix product for all speeds
-            rows = np.repeat(np.arange(resamples) * n0, int(nl))
-            counts = np.bincount(rows + idx.ravel(), minlength=resamples * n0)
-            counts = counts.reshape(resamples, n0).astype(float)
-            m1 = counts @ xc / nl
-            m2 = counts @ xc2 / nl
+        else:  # a resample is a count vector; one matrix product for all speeds and both moments
+            cells = (idx + (np.arange(resamples) * n0)[:, None]).ravel()
+            counts = np.bincount(cells, minlength=resamples * n0).reshape(resamples, n0).astype(float)
+            m = counts @ both / nl
+            m1, m2 = m[:, :s_cols], m[:, s_cols:]
         var = np.maximum(m2 - m1 * m1, 0.0) * nl / (nl - 1)
         means, stds = m1 + shift, np.sqrt(var)
         res[:, k] = means.mean(0), means.std(0, ddof=1), stds.mean(0), stds.std(0, ddof=1)

@@ -125,9 +125,18 @@ def vehicle_frequency_max(train: Train) -> float:
     return fmax
 
 
-#: Bridge frequencies the exact-modal step must sample ("f1", "30Hz", "f3", "fN"); see
-#: :func:`resolved_frequency`.
-EXACT_MODAL_BAND = "fN"
+#: Bridge frequencies the exact-modal step must sample ("capped", the default rule, or the
+#: candidates it was chosen from: "f1", "30Hz", "f3", "fN"); see :func:`resolved_frequency`.
+EXACT_MODAL_BAND = "capped"
+
+#: The exact-modal rule (eq. M18, docs/model.md): the highest mode ``f_N`` is resolved in
+#: full up to EXACT_MODAL_CAP [Hz] (2500 steps per second at n = 16); above it the resolved
+#: bridge frequency stays at the cap until EXACT_MODAL_FRACTION f_N exceeds it (12 of 16
+#: steps per period of f_N). Both were chosen on the accuracy grid of
+#: benchmarks/bench_accuracy.py and confirmed on a second grid of other spans, masses,
+#: damping, speeds and profiles (``--holdout``).
+EXACT_MODAL_CAP = 156.25
+EXACT_MODAL_FRACTION = 0.75
 
 
 def resolved_frequency(
@@ -145,8 +154,12 @@ def resolved_frequency(
     ``v / lambda_min``; Newmark's period error grows with ``(omega dt)^2`` in every mode.
 
     ``exact-modal``: the bare bridge modes are propagated exactly, so only the vehicles,
-    the excitation and the bridge response that the peak search must sample count:
-    ``band`` selects which bridge frequency that is (default :data:`EXACT_MODAL_BAND`).
+    the excitation and the bridge response that the coupling and the peak search must
+    resolve count: ``band`` selects which bridge frequency that is (default
+    :data:`EXACT_MODAL_BAND`). The default, ``"capped"``, is ``f_N`` up to
+    :data:`EXACT_MODAL_CAP`, then ``max(EXACT_MODAL_CAP, EXACT_MODAL_FRACTION f_N)``:
+    a stiff bridge's highest mode, far above the excitation, needs fewer steps per period
+    than one inside it (measured, docs/model.md *Time step*).
     """
     f = bridge.frequencies
     f_vehicle = vehicle_frequency_max(train)
@@ -160,6 +173,7 @@ def resolved_frequency(
             "30Hz": min(f[-1], max(30.0, f[0])),
             "f3": f[min(2, f.size - 1)],
             "fN": f[-1],
+            "capped": min(f[-1], max(EXACT_MODAL_CAP, EXACT_MODAL_FRACTION * f[-1])),
         }[band]
     return float(max(f_bridge, f_vehicle, f_rail))
 

@@ -155,13 +155,14 @@ def plan(
     }
 
 
-def _statistics_seconds(spec: StudySpec, system: System, max_speeds: int = 9) -> float:
+def _statistics_seconds(spec: StudySpec, system: System) -> float:
     """Seconds of a system's statistics (:func:`railbridge.statistics.analyse`, with the
     bootstrap of the required sample sizes) at all the study's speeds.
 
-    Timed on real peaks: one speed of ``system`` is simulated and its peaks repeated at up
-    to ``max_speeds`` speeds; the statistics are vectorised over speeds, so their time is
-    scaled linearly to the study's number of speeds.
+    Timed on real peaks: one speed of ``system`` is simulated and its peaks repeated at
+    every speed of the study. The bootstrap's draws are shared by the speeds, so its time
+    is not linear in their number: timing a few speeds and scaling overestimated a
+    ``paper`` system's statistics 3.4 times (7.5 s against 2.2 s).
     """
     import xarray as xr
 
@@ -170,11 +171,10 @@ def _statistics_seconds(spec: StudySpec, system: System, max_speeds: int = 9) ->
 
     ds = simulate_bridge(spec, system, [max(spec.speeds)])
     one = ds.isel(profile=slice(0, spec.profiles)).assign_coords(profile=np.arange(spec.profiles))
-    k = min(max_speeds, len(spec.speeds))
-    tiled = xr.concat([one.assign_coords(speed=[float(i)]) for i in range(k)], dim="speed")
+    tiled = xr.concat([one.assign_coords(speed=[float(i)]) for i in range(len(spec.speeds))], dim="speed")
     t0 = time.perf_counter()
     analyse(tiled, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
-    return (time.perf_counter() - t0) * len(spec.speeds) / k
+    return time.perf_counter() - t0
 
 
 def format_seconds(s: float) -> str:

@@ -48,8 +48,10 @@ class StoreError(ValueError):
 #: support crossings, peaks refined between samples. 3: fill values that tell a missing
 #: chunk from data (INT_FILL), NOT_ESTIMABLE sample sizes instead of a default fit
 #: exponent, at least MIN_PROFILES profiles; a format-2 store cannot be resumed without
-#: mixing the two rules, nor verified for lost integer chunks.
-STORE_FORMAT = 3
+#: mixing the two rules, nor verified for lost integer chunks. 4: the exact-modal step of a
+#: stiff bridge no longer resolves f_N in full (eq. M18, ``EXACT_MODAL_CAP``), so its peaks
+#: differ from a format-3 store's within the rule's accuracy.
+STORE_FORMAT = 4
 GRID_DIMS: tuple[str, ...] = ("span", "frequency", "mass", "damping", "quality")
 #: Room for a system's numerical warnings (JSON list) in the store.
 WARNING_CHARS = 1000
