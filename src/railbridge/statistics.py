@@ -226,8 +226,8 @@ def bootstrap(
             np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, int(nl)))
         )
         idx = rng.integers(0, n0, size=(resamples, int(nl)))
-        # Gathering costs about Nl and the count-vector product about N0/24 row operations
-        # per resample (measured, one BLAS thread): gather only the smallest resamples.
+        # The count-vector product cost as much as gathering about N0 / 36 draws (measured
+        # with two BLAS threads); N0 / 24 leaves room for a study worker's single thread.
         if nl * 24 <= n0:  # in blocks to bound memory
             m1 = np.empty((resamples, s_cols))
             m2 = np.empty_like(m1)
