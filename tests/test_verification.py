@@ -244,6 +244,24 @@ def test_sub_steps_at_support_crossings_follow_the_force_kink():
     )
 
 
+def test_peak_next_to_a_support_crossing_is_refined(railjet):
+    """The softest 30 m bridge of the accuracy grid on a perfect rail at 60 m/s: its peak
+    acceleration comes 0.43 ms before an axle leaves the bridge. At 10 steps per period of
+    f_N the largest sample is the one before that crossing; refined through the crossing's
+    sample (which holds the value just before it, eq. M20) the peak is within 0.3 % of
+    Newmark at a 20 times finer step (unrefined it was 0.63 % low)."""
+    from railbridge.bridge import Bridge
+    from railbridge.eurocode import frequency_lower
+
+    bridge = Bridge(30.0, 9.47e5, float(frequency_lower(30.0)), 0.005, 5)
+    f_n = float(bridge.frequencies[-1])
+    coarse = simulate(bridge, railjet, [60.0], None, time_step=1 / (10 * f_n))
+    fine = simulate(bridge, railjet, [60.0], None, time_step=1 / (200 * f_n), integrator="newmark")
+    np.testing.assert_allclose(
+        coarse.reference_peak_acceleration, fine.reference_peak_acceleration, rtol=3e-3
+    )
+
+
 def test_parabola_refinement_of_a_sampled_sine():
     """Samples of |sin| at 10 per period miss its peak by up to 1 - cos(pi/10) = 4.9 %; the
     parabola through the largest sample and its neighbours (eq. M20) is within 0.4 %, and

@@ -176,7 +176,6 @@ class Peaks(NamedTuple):
     q_last: np.ndarray  # (N, P) modal state of the previous sample
     ddq_last: np.ndarray
     t_last: np.ndarray  # (1,) its time [s]
-    last_crossing: np.ndarray  # (1,) the previous sample was at a support crossing
 
 
 class Operator(NamedTuple):
@@ -654,7 +653,7 @@ def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
 
 @_stage
 def update_peaks(
-    t: float, crossing: bool, refine: bool, pk: Peaks, q: np.ndarray, ddq: np.ndarray, bound: np.ndarray
+    t: float, refine: bool, pk: Peaks, q: np.ndarray, ddq: np.ndarray, bound: np.ndarray
 ) -> None:
     """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20).
 
@@ -662,13 +661,13 @@ def update_peaks(
     the true maximum over the points, so the points are only searched for the
     profiles whose bound exceeds their largest sample. The peak is then refined between
     the samples by the parabola through the largest sample and its two neighbours in time
-    at the same point (M20), unless one of the three is at a support crossing
-    (``crossing`` now, ``not refine`` for the sample before).
+    at the same point (M20), unless the largest sample is at a support crossing
+    (``not refine``), where the acceleration has a corner.
     """
     N, P = q.shape
     K = pk.shapes.shape[0]
     for p in range(P):  # the sample after the largest one has come: refine
-        if pk.w_pending[p] and not crossing:
+        if pk.w_pending[p]:
             pk.w_peak[p] = parabola_peak(
                 pk.w_t_before[p],
                 pk.w_before[p],
@@ -678,7 +677,7 @@ def update_peaks(
                 value_at(pk.shapes, q, pk.w_point[p], p),
             )
         pk.w_pending[p] = False
-        if pk.a_pending[p] and not crossing:
+        if pk.a_pending[p]:
             pk.a_peak[p] = parabola_peak(
                 pk.a_t_before[p],
                 pk.a_before[p],
@@ -908,7 +907,10 @@ def substep(
 ) -> None:
     """One (sub-)step ``t - h -> t``: the operator, then the profile stages."""
     build_operator(t, h, v, first, last, md, cf, vh, ax, rl, op)
-    refine = not (crossing or pk.last_crossing[0])
+    # A sample at a crossing holds the value just before it; the bridge's acceleration is
+    # continuous there (every coupling term carries phi(xi) = 0) but has a corner, so a
+    # peak at that sample is not refined, while one next to it is (its branch is smooth).
+    refine = not crossing
     predict_modes(md, cf, st, wk)
     for j in range(first, last):
         predict_vehicle(j, h, vh, st, wk)
@@ -927,9 +929,8 @@ def substep(
     if mx.active:
         superpose(mx.runs, mx.scale, st.q, mx.q)
         superpose(mx.runs, mx.scale, st.ddq, mx.ddq)
-    update_peaks(t, crossing, refine, pk, mx.q, mx.ddq, wk.bound)
+    update_peaks(t, refine, pk, mx.q, mx.ddq, wk.bound)
     pk.t_last[0] = t
-    pk.last_crossing[0] = crossing
 
 
 @_stage
@@ -1119,7 +1120,6 @@ def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], mx: Mix) -> Pe
         mx.q.copy(),
         mx.ddq.copy(),
         np.zeros(1),
-        np.zeros(1, np.bool_),
     )
 
 

@@ -697,15 +697,16 @@ def parabola_peak(t0: float, y0: float, t1: float, y1: float, t2: float, y2: flo
 def _update_peaks(
     out: dict, w: np.ndarray, a: np.ndarray, t: float, track: dict, crossing: bool = False
 ) -> None:
-    """Largest samples over points and time, refined between samples (M20) unless one of
-    the three samples is at a support crossing (``crossing``).
+    """Largest samples over points and time, refined between samples (M20) unless the
+    largest sample is at a support crossing (``crossing``), where the acceleration has a
+    corner.
 
     ``track`` holds, per quantity, the largest sample, the value one sample earlier at its
     point and that time, whether the next sample is still to come, and the last sample.
     """
     for name, val in (("deflection", np.abs(w)), ("acceleration", np.abs(a))):
         tr = track[name]
-        for p in np.nonzero(tr["pending"])[0] if not crossing else []:
+        for p in np.nonzero(tr["pending"])[0]:
             k = out[f"{name}_point"][p]
             out[f"peak_{name}"][p] = parabola_peak(
                 tr["t_before"][p], tr["before"][p], out[f"{name}_time"][p], tr["raw"][p], t, val[k, p]
@@ -721,10 +722,9 @@ def _update_peaks(
         out[f"{name}_time"][better] = t
         tr["before"][better] = tr["last"][idx, cols][better]
         tr["t_before"][better] = tr["t_last"]
-        tr["pending"][better] = not (crossing or tr["last_crossing"])
+        tr["pending"][better] = not crossing
         tr["last"] = val
         tr["t_last"] = t
-        tr["last_crossing"] = crossing
 
 
 def _peak_track(w0: np.ndarray, a0: np.ndarray) -> dict:
@@ -738,7 +738,6 @@ def _peak_track(w0: np.ndarray, a0: np.ndarray) -> dict:
             "pending": np.zeros(P, bool),
             "last": np.abs(v),
             "t_last": 0.0,
-            "last_crossing": False,
         }
         for name, v in (("deflection", w0), ("acceleration", a0))
     }
