@@ -152,6 +152,8 @@ def test_pdf_pages_are_not_blank(report):
             "bridge.lower_mass: lower mass: gives n0",
         ),
         (lambda t: t.replace("span = 20.0", "span = 20.0\nmodes = 50"), "bridge.modes: 50 modes up to"),
+        # found by the fuzzer: a line speed this small gave a speed grid of zeros
+        (lambda t: t.replace("speed_kmh = 250", "speed_kmh = 1e-9"), "line.speed_kmh: Input should be"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, edit, message):
@@ -205,6 +207,10 @@ def test_additional_damping_only_below_30_m_and_switchable():
 def test_speeds_reach_1_2_times_the_line_speed():
     v = assessment_speeds(300 / 3.6)
     assert v[0] == 40.0 and v[-1] == pytest.approx(100.0) and np.allclose(np.diff(v[:-1]), 0.5)
+    slow = assessment_speeds(1.0)  # the slowest line accepted: half to 1.2 x its speed
+    assert slow[0] == pytest.approx(0.6) and slow[-1] == pytest.approx(1.2) and np.all(slow > 0)
+    with pytest.raises(ValueError, match="at least 1 m/s"):
+        assessment_speeds(1e-9)
 
 
 def test_overwrite_replaces_only_an_earlier_assessment(tmp_path, report):

@@ -202,7 +202,7 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
 def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency, mass):
     """The default rule (exact-modal, eq. M18) against Newmark at a quarter of the former
     automatic step: every single peak within 0.5 % (a subset of benchmarks/bench_accuracy.py,
-    whose two grids give at most 0.26 % and 0.35 %)."""
+    whose two grids give at most 0.25 % and 0.35 %)."""
     from railbridge.bridge import Bridge
     from railbridge.irregularity import german_spectrum, harmonic_profiles
     from railbridge.system import resolved_frequency

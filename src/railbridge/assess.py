@@ -67,6 +67,8 @@ FINE_STEP = 0.1
 FREQUENCY_RANGE = (0.1, 200.0)
 #: Lowest speed analysed [m/s] (144 km/h), unless the design speed is lower.
 MIN_SPEED = 40.0
+#: Lowest line speed [m/s] (3.6 km/h): the speed grid is rounded to 1e-6 m/s.
+MIN_LINE_SPEED = 1.0
 
 
 def default_trains() -> list[str]:
@@ -76,7 +78,10 @@ def default_trains() -> list[str]:
 
 def assessment_speeds(line_speed: float, step: float = COARSE_STEP) -> np.ndarray:
     """Speeds [m/s] from :data:`MIN_SPEED` (or half the design speed, if lower) to
-    1.2 x the line speed (EN 1991-2 §6.4.6.2(1)), in steps of ``step`` [m/s]."""
+    1.2 x the line speed (EN 1991-2 §6.4.6.2(1)), in steps of ``step`` [m/s]; the line
+    speed is at least :data:`MIN_LINE_SPEED`."""
+    if not line_speed >= MIN_LINE_SPEED:
+        raise ValueError(f"line speed must be at least {MIN_LINE_SPEED:g} m/s, got {line_speed!r}")
     top = ec.design_speed_max(line_speed)
     start = min(MIN_SPEED, 0.5 * top)
     inner = start + step * np.arange(int(math.ceil((top - start) / step - 1e-9)))

@@ -643,18 +643,17 @@ class AssessBridgeConfig(_Strict):
         return self
 
 
-#: A line speed up to 540 km/h (the analysis runs to 1.2 x that, 180 m/s).
-LineSpeed = Annotated[float, Field(gt=0, le=150.0, allow_inf_nan=False)]
-LineSpeedKmh = Annotated[float, Field(gt=0, le=540.0, allow_inf_nan=False)]
+#: A line speed from 1 m/s (3.6 km/h; below it the speed grid, rounded to 1e-6 m/s, could
+#: hold zero) up to 540 km/h (the analysis runs to 1.2 x that, 180 m/s).
+LineSpeed = Annotated[float, Field(ge=1.0, le=150.0, allow_inf_nan=False)]
+LineSpeedKmh = Annotated[float, Field(ge=3.6, le=540.0, allow_inf_nan=False)]
 
 
 class LineConfig(_Strict):
     """``[line]``: the maximum line speed (``speed`` [m/s] or ``speed_kmh``) and the track."""
 
-    speed: Annotated[Annotated[float, Field(gt=0, le=150.0, allow_inf_nan=False)] | None, Unit("m/s")] = None
-    speed_kmh: Annotated[
-        Annotated[float, Field(gt=0, le=540.0, allow_inf_nan=False)] | None, Unit("km/h")
-    ] = None
+    speed: Annotated[LineSpeed | None, Unit("m/s")] = None
+    speed_kmh: Annotated[LineSpeedKmh | None, Unit("km/h")] = None
     track: Literal["ballasted", "direct-fastening"] = "ballasted"
 
     @model_validator(mode="after")
