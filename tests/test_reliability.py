@@ -7,6 +7,7 @@ point in a subprocess) on small systems, not only ``check``.
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -166,7 +167,9 @@ def test_statistics_that_cannot_be_estimated_say_so(tmp_path, extra, reason):
     info = strict_json(tmp_path / "out" / "summary.json")
     assert all(v is None for v in info["required_profiles"].values()), info["required_profiles"]
     assert any(reason in r for r in info["not_estimable"].values()), info["not_estimable"]
-    assert "not estimable" in text and "172" not in text
+    # 172 profiles was the former default exponent's answer; the output also names the
+    # numbered pytest folder (pytest-172 one day), so that is taken out first.
+    assert "not estimable" in text and "172" not in re.sub(r"pytest-\d+", "", text)
     ds = xr.open_zarr(tmp_path / "out" / "results.zarr")
     assert np.isnan(ds["required_profiles_mean_acceleration"].values).all()
     assert reason.split()[0] in ds["required_profiles_mean_acceleration"].attrs["not_estimable"]
