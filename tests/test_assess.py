@@ -211,6 +211,17 @@ def test_speeds_reach_1_2_times_the_line_speed():
     assert slow[0] == pytest.approx(0.6) and slow[-1] == pytest.approx(1.2) and np.all(slow > 0)
     with pytest.raises(ValueError, match="at least 1 m/s"):
         assessment_speeds(1e-9)
+    # the configuration refuses exactly what the library refuses
+    from pydantic import ValidationError
+
+    from railbridge.assess import MIN_LINE_SPEED
+    from railbridge.config import LineConfig
+
+    assert LineConfig(speed=MIN_LINE_SPEED).speed_ms == MIN_LINE_SPEED
+    assert LineConfig(speed_kmh=3.6 * MIN_LINE_SPEED).speed_ms == pytest.approx(MIN_LINE_SPEED)
+    for bad in ({"speed": 0.999 * MIN_LINE_SPEED}, {"speed_kmh": 0.999 * 3.6 * MIN_LINE_SPEED}):
+        with pytest.raises(ValidationError):
+            LineConfig(**bad)
 
 
 def test_overwrite_replaces_only_an_earlier_assessment(tmp_path, report):

@@ -140,3 +140,31 @@ def test_results_independent_of_profile_order_and_batches(perm_seed, batch):
     for k in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(b[k].values[0], a[k].values[0][perm], rtol=1e-13)
     assert float(a.reference_peak_acceleration[0]) == float(b.reference_peak_acceleration[0])
+
+
+def test_bridge_rows_do_not_change_when_an_axle_crosses_a_support(railjet):
+    """Why a sample at a support crossing may end the parabola of eq. M20: every term of the
+    bridge's rows of (M7)-(M8) carries phi(xi) = 0 for an axle at a support, so the rows are
+    the same with the axle on or off, and the modal acceleration is continuous there (only
+    the vehicle rows change). Checked at an entry and an exit, rail profiles included."""
+    from railbridge.simulate import track_range
+    from railbridge.system import assemble, force, support_crossings
+
+    bridge = Bridge(20.0, 5e5, 5.0, 0.01, 5)
+    sys = build_system(bridge, railjet, 60.0, 1e-3, 10.0, 0.5, "exact-modal")
+    prof = harmonic_profiles(german_spectrum(1.0), 3, seed=4)
+    ex = wheel_input(prof, *track_range(bridge, railjet, 10.0, 0.06), 0.05)
+    N = sys.n_modes
+    crossings = support_crossings(sys)
+    for tc in (crossings[0], crossings[-1]):  # the first entry and the last exit
+        xi = sys.x0 + sys.speed * tc
+        i = int(np.argmin(np.minimum(np.abs(xi), np.abs(xi - bridge.span))))
+        inside = (xi > 1e-9) & (xi < bridge.span - 1e-9)
+        on, off = inside.copy(), inside.copy()
+        on[i], off[i] = True, False
+        for a, b in zip(assemble(sys, tc, on), assemble(sys, tc, off), strict=True):
+            np.testing.assert_allclose(a[:N], b[:N], rtol=0, atol=1e-9 * np.abs(a[:N]).max())
+        fa, fb = force(sys, tc, ex, on), force(sys, tc, ex, off)
+        # phi(xi) is zero to rounding (1e-16) there: compared on the scale of an axle load
+        np.testing.assert_allclose(fa[:N], fb[:N], rtol=0, atol=1e-9 * sys.static_loads.max())
+        assert not np.allclose(assemble(sys, tc, on)[2][N:], assemble(sys, tc, off)[2][N:])

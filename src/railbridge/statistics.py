@@ -670,15 +670,15 @@ def analyse(
     stats = response_statistics(ds)
     out = xr.merge([stats, design_values(stats, pf)])
     if with_bootstrap:
+        attrs = {
+            "units": "count",
+            "definition": "smallest even Nl with s_r below the slope limit (paper §3.2)",
+            "resamples": resamples,
+            "seed": seed,
+        }
         for q, _ in QUANTITIES:
             peaks = ds[f"peak_{q}"]
             reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
-            attrs = {
-                "units": "count",
-                "definition": "smallest even Nl with s_r below the slope limit (paper §3.2)",
-                "resamples": resamples,
-                "seed": seed,
-            }
             if reason is None:
                 cv = convergence(bootstrap(peaks, resamples=resamples, seed=seed), limits)
                 out[f"required_profiles_mean_{q}"] = cv["required_means"].assign_attrs(attrs)
