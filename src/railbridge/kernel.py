@@ -31,13 +31,16 @@ stage                  equations  arrays (symbol in docs/model.md)
 ``solve_modes``        (M13)      S^ q'' = b^ with the factors of ``factorize``
 ``correct_vehicle``    (M13, M11) y0'' = g - X q''; y0 = y0~ + dt^2/4 y0'', y0' = y0'~ + dt/2 y0''
 ``correct_modes``      (M11)      q = q~ + beta q'', q' = q'~ + gamma q''
-``superpose``          (M24)      the output columns' q, q'' (and q' for M17) from the
-                                  integrated ones, when profiles are multiples of another
 ``update_peaks``       (M15-M16,  running max |w| and |w''| over the points, searched only for
                        M20)       columns whose bound B exceeds their running peak, refined
                                   between samples by a parabola (``parabola_peak``)
+``update_superposed_   (M24,      the same for output columns that are superpositions of the
+peaks``                M15-M20)   integrated ones (profiles multiples of another): ``peak_bounds``
+                                  forms B from the integrated q, q'' directly; ``column`` forms
+                                  only the columns searched or refined
 *per run*
 ``free_vibration_...`` (M17)      after the last axle: stop once no later peak is possible
+                                  (on the output columns' q, q' from ``superpose``)
 ``substep``            (M19)      the operator and the profile stages for one (sub-)step; a
                                   step containing support crossings is split there
                                   (``modes_for_step``, ``vehicles_for_step`` set that
@@ -173,9 +176,10 @@ class Peaks(NamedTuple):
     a_t_before: np.ndarray
     w_pending: np.ndarray  # (P,) the sample after the peak is still to come
     a_pending: np.ndarray
-    q_last: np.ndarray  # (N, P) modal state of the previous sample
+    q_last: np.ndarray  # (N, P_int) integrated modal state of the previous sample
     ddq_last: np.ndarray
     t_last: np.ndarray  # (1,) its time [s]
+    column: np.ndarray  # (N, 1) scratch: the modal values of one superposed output column
 
 
 class Operator(NamedTuple):
@@ -585,9 +589,23 @@ def superpose(runs: np.ndarray, scale: np.ndarray, x: np.ndarray, out: np.ndarra
 
 
 @_stage
+def column(x: np.ndarray, base: np.ndarray, scale: np.ndarray, p: int, scratch: np.ndarray) -> None:
+    """Output column p of the modal array ``x`` (eq. M24) into ``scratch[:, 0]``, as
+    :func:`superpose` forms it (to the same bits)."""
+    b = base[p]
+    s = scale[p]
+    for n in range(x.shape[0]):
+        if s == 1.0:
+            scratch[n, 0] = x[n, b]
+        else:
+            x0 = x[n, 0]
+            scratch[n, 0] = x0 + s * (x[n, b] - x0)
+
+
+@_stage
 def pair_sums(half: np.ndarray, sums: np.ndarray, q: np.ndarray, p: int) -> float:
-    """``max_k |sum_n phi_n(x_k) q_n|`` for profile p over the points (M15), leaving the
-    symmetric and antisymmetric sums of each mirror pair in ``sums``.
+    """``max_k |sum_n phi_n(x_k) q_n|`` for column p of ``q`` over the points (M15),
+    leaving the symmetric and antisymmetric sums of each mirror pair in ``sums``.
 
     The points are symmetric about midspan and odd (even) modes are symmetric
     (antisymmetric), so a mirror pair holds ``S + A`` and ``S - A``: the pair's
@@ -645,10 +663,47 @@ parabola_peak = _jit(_parabola_peak)
 
 @_stage
 def value_at(shapes: np.ndarray, q: np.ndarray, k: int, p: int) -> float:
+    """``|sum_n phi_n(x_k) q_n|`` at point k for column p of ``q``."""
     acc = 0.0
     for n in range(shapes.shape[1]):
         acc += shapes[k, n] * q[n, p]
     return abs(acc)
+
+
+@_stage
+def peak_bounds(
+    phi_max: np.ndarray,
+    runs: np.ndarray,
+    scale: np.ndarray,
+    q: np.ndarray,
+    ddq: np.ndarray,
+    bound: np.ndarray,
+) -> None:
+    """The bound B (eq. M16) of |w| and |w''| for every output column, formed from the
+    integrated columns ``q``, ``q''`` through the superposition (M24) without storing
+    the output columns: each stretch of ``mx.runs`` is one loop over contiguous columns."""
+    N = q.shape[0]
+    bw, ba = bound[0], bound[1]
+    for p in range(bw.shape[0]):
+        bw[p] = 0.0
+        ba[p] = 0.0
+    for r in range(runs.shape[0]):
+        j0, j1, b0 = runs[r, 0], runs[r, 1], runs[r, 2]
+        s = scale[j0]
+        off = b0 - j0
+        for n in range(N):
+            # The factor covers rounding: the bound must never fall below a computed peak.
+            c = phi_max[n] * (1.0 + 1e-12)
+            if s == 1.0:
+                for j in range(j0, j1):
+                    bw[j] += c * abs(q[n, j + off])
+                    ba[j] += c * abs(ddq[n, j + off])
+            else:
+                x0 = q[n, 0]
+                a0 = ddq[n, 0]
+                for j in range(j0, j1):
+                    bw[j] += c * abs(x0 + s * (q[n, j + off] - x0))
+                    ba[j] += c * abs(a0 + s * (ddq[n, j + off] - a0))
 
 
 @_stage
@@ -723,6 +778,82 @@ def update_peaks(
                 pk.a_pending[p] = refine
     for n in range(N):
         for p in range(P):
+            pk.q_last[n, p] = q[n, p]
+            pk.ddq_last[n, p] = ddq[n, p]
+
+
+@_stage
+def update_superposed_peaks(
+    t: float,
+    refine: bool,
+    pk: Peaks,
+    runs: np.ndarray,
+    base: np.ndarray,
+    scale: np.ndarray,
+    q: np.ndarray,
+    ddq: np.ndarray,
+    bound: np.ndarray,
+) -> None:
+    """Running peaks of |w| and |w''| over the points (eqs. M15, M16, M20) of every output
+    column, from the integrated columns ``q``, ``q''`` (eq. M24).
+
+    The bound ``B = sum_n |q_n| max_k |phi_n(x_k)|`` (eq. M16) is cheap and never below
+    the true maximum over the points, so the points are only searched for the
+    columns whose bound exceeds their largest sample; only those columns are formed
+    (``column``). The peak is then refined between the samples by the parabola through
+    the largest sample and its two neighbours in time at the same point (M20), unless
+    the largest sample is at a support crossing (``not refine``), where the acceleration
+    has a corner.
+    """
+    N = q.shape[0]
+    P = bound.shape[1]
+    K = pk.shapes.shape[0]
+    col = pk.column
+    for p in range(P):  # the sample after the largest one has come: refine
+        if pk.w_pending[p]:
+            column(q, base, scale, p, col)
+            now = value_at(pk.shapes, col, pk.w_point[p], 0)
+            pk.w_peak[p] = parabola_peak(pk.w_t_before[p], pk.w_before[p], pk.w_time[p], pk.w[p], t, now)
+        pk.w_pending[p] = False
+        if pk.a_pending[p]:
+            column(ddq, base, scale, p, col)
+            now = value_at(pk.shapes, col, pk.a_point[p], 0)
+            pk.a_peak[p] = parabola_peak(pk.a_t_before[p], pk.a_before[p], pk.a_time[p], pk.a[p], t, now)
+        pk.a_pending[p] = False
+    peak_bounds(pk.phi_max, runs, scale, q, ddq, bound)
+    bw, ba = bound[0], bound[1]
+    # Deflection and acceleration are written out rather than shared through a helper:
+    # a call per quantity here (or nested per-quantity tuples) made the kernel 20-28 %
+    # slower in benchmarks/bench_kernel.py.
+    for p in range(P):
+        if bw[p] > pk.w[p]:
+            column(q, base, scale, p, col)
+            val = pair_sums(pk.half, pk.sums, col, 0)
+            if val > pk.w[p]:
+                at = best_point(pk.sums, K)
+                pk.w[p] = pk.w_peak[p] = val
+                pk.w_point[p] = at
+                pk.w_time[p] = t
+                column(pk.q_last, base, scale, p, col)
+                pk.w_before[p] = value_at(pk.shapes, col, at, 0)
+                pk.w_t_before[p] = pk.t_last[0]
+                pk.w_pending[p] = refine
+        if ba[p] > pk.a[p]:
+            column(ddq, base, scale, p, col)
+            val = pair_sums(pk.half, pk.sums, col, 0)
+            if val > pk.a[p]:
+                at = best_point(pk.sums, K)
+                pk.a[p] = pk.a_peak[p] = val
+                pk.a_point[p] = at
+                pk.a_time[p] = t
+                column(pk.ddq_last, base, scale, p, col)
+                pk.a_before[p] = value_at(pk.shapes, col, at, 0)
+                pk.a_t_before[p] = pk.t_last[0]
+                pk.a_pending[p] = refine
+    # The previous sample is kept of the integrated columns only: fewer than the output
+    # columns when they are superposed.
+    for n in range(N):
+        for p in range(q.shape[1]):
             pk.q_last[n, p] = q[n, p]
             pk.ddq_last[n, p] = ddq[n, p]
 
@@ -927,9 +1058,9 @@ def substep(
         correct_vehicle(j, h, vh, op, st, wk)
     correct_modes(cf, st, wk)
     if mx.active:
-        superpose(mx.runs, mx.scale, st.q, mx.q)
-        superpose(mx.runs, mx.scale, st.ddq, mx.ddq)
-    update_peaks(t, refine, pk, mx.q, mx.ddq, wk.bound)
+        update_superposed_peaks(t, refine, pk, mx.runs, mx.base, mx.scale, st.q, st.ddq, wk.bound)
+    else:
+        update_peaks(t, refine, pk, st.q, st.ddq, wk.bound)
     pk.t_last[0] = t
 
 
@@ -1034,6 +1165,7 @@ def run(
             if not finite_and_bounded(st.q, limit):
                 return step, step
             if mx.active:
+                superpose(mx.runs, mx.scale, st.q, mx.q)
                 superpose(mx.runs, mx.scale, st.dq, mx.dq)
             if free_vibration_below_peaks(md, mx.q, mx.dq, pk, zeta):
                 return 0, step
@@ -1090,7 +1222,7 @@ def _regular_coefficients(sys: CoupledSystem) -> Coefficients:
     return Coefficients(pred, beta, gamma, d_inv)
 
 
-def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], mx: Mix) -> Peaks:
+def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], mx: Mix, st: State) -> Peaks:
     """The peak tracking state of the output columns; its result arrays are those of
     ``out``, filled in place."""
     P = mx.q.shape[1]
@@ -1117,9 +1249,10 @@ def _peak_buffers(shapes: np.ndarray, out: dict[str, np.ndarray], mx: Mix) -> Pe
         np.zeros(P),
         np.zeros(P, np.bool_),
         np.zeros(P, np.bool_),
-        mx.q.copy(),
-        mx.ddq.copy(),
+        st.q.copy(),
+        st.ddq.copy(),
         np.zeros(1),
+        np.zeros((shapes.shape[1], 1)),
     )
 
 
@@ -1232,7 +1365,7 @@ def integrate(
     regular = _regular_coefficients(sys)
     mx = _mix(st, superposition)
     out = empty_peaks(mx.q.shape[1])
-    pk = _peak_buffers(np.ascontiguousarray(sys.mode_shapes(points)), out, mx)
+    pk = _peak_buffers(np.ascontiguousarray(sys.mode_shapes(points)), out, mx, st)
     hist = np.zeros((sys.n_steps + 1, 3, N, P)) if record else np.zeros((1, 3, N, P))
     bad, done = run(
         float(sys.speed),
