@@ -34,15 +34,74 @@ from railbridge.study import (
 )
 
 
+def _warm() -> None:
+    """Worker start-up: imports and the kernel's cache, outside the measured time."""
+    quick = dataclasses.replace(preset("quick"), speeds=(90.0,))
+    run_system(quick, systems(quick)[0])
+
+
+def _measure(spec_json: str, index: tuple[int, ...]) -> float:
+    """Seconds of one system's bridge (all its rail qualities, statistics included) in a
+    worker process, as a study's task computes it."""
+    from railbridge.study import StudySpec
+
+    spec = StudySpec.from_json(spec_json)
+    system = next(s for s in systems(spec) if s.index == index)
+    t0 = time.perf_counter()
+    run_system(spec, system)
+    return time.perf_counter() - t0
+
+
+def check_systems(spec, proj: dict) -> None:
+    """One measured system of each span (its middle frequency and mass) and the costliest
+    (stiffest shortest span) against the plan's projection.
+
+    Run two at a time in worker processes with one BLAS thread each, as a study's Dask
+    workers run (threads of one process would also share the interpreter and oversubscribe
+    the statistics' BLAS)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    sy = systems(spec)
+    picks = [max(sy, key=lambda x: (-x.span, x.frequency))]
+    mid_f = len({x.index[1] for x in sy}) // 2
+    mid_m = len({x.index[2] for x in sy}) // 2
+    for span in spec.spans:
+        picks.append(next(x for x in sy if x.span == span and x.index[1] == mid_f and x.index[2] == mid_m))
+    os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(proj["workers"], mp_context=ctx, initializer=_warm) as pool:
+        measured = list(pool.map(_measure, [spec.to_json()] * len(picks), [s.index for s in picks]))
+    total_m = total_p = 0.0
+    for s, el in zip(picks, measured, strict=True):
+        pr = (
+            system_steps(spec, s) / proj["steps_per_second_by_span"][f"{s.span:g}"]
+            + proj["setup_seconds_per_system"]
+        ) * 1.02
+        total_m, total_p = total_m + el, total_p + pr
+        print(
+            f"{spec.name} system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz ({len(spec.speeds)} speeds x "
+            f"{spec.profiles} profiles x {len(spec.qualities)} qualities, cores busy): {el:.1f} s measured, "
+            f"{pr:.1f} s projected ({el / pr:.2f})",
+            flush=True,
+        )
+    print(f"{spec.name}: measured systems in sum {total_m / total_p:.2f}x their projection", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-system", action="store_true", help="skip the measured systems")
     ap.add_argument("--skip-quick", action="store_true")
+    ap.add_argument(
+        "--convergence-systems", action="store_true", help="also measure the convergence preset's systems"
+    )
     args = ap.parse_args()
 
-    paper = preset("paper")
-    for spec in (paper, dataclasses.replace(paper, integrator="newmark"), preset("convergence")):
+    paper, convergence = preset("paper"), preset("convergence")
+    projections = {}
+    for spec in (paper, dataclasses.replace(paper, integrator="newmark"), convergence):
         p = plan(spec)
         spans = ", ".join(f"{k} m: {format_seconds(v)}" for k, v in p["seconds_by_span"].items())
         print(
@@ -55,36 +114,12 @@ def main() -> None:
             flush=True,
         )
         print(f"  by span: {spans}", flush=True)
-        if spec is paper:
-            proj = p
+        if spec.integrator == "exact-modal":
+            projections[spec.name] = p
 
     if not args.skip_system:
-        # One measured system of each span (its middle frequency and mass) and the costliest
-        # (stiffest 10 m), run two at a time so that both cores are busy as in a study.
-        from concurrent.futures import ThreadPoolExecutor
-
-        sy = systems(paper)
-        picks = [max(sy, key=lambda x: (-x.span, x.frequency))]
-        for span in paper.spans:
-            picks.append(next(x for x in sy if x.span == span and x.index[1] == 2 and x.index[2] == 1))
-
-        def measure(s):
-            t0 = time.perf_counter()
-            run_system(paper, s)
-            return time.perf_counter() - t0
-
-        with ThreadPoolExecutor(proj["workers"]) as pool:
-            measured = list(pool.map(measure, picks))
-        for s, el in zip(picks, measured, strict=True):
-            pr = (
-                system_steps(paper, s) / proj["steps_per_second_by_span"][f"{s.span:g}"]
-                + proj["setup_seconds_per_system"]
-            ) * 1.02
-            print(
-                f"system L = {s.span:g} m, f1 = {s.frequency:.2f} Hz (81 speeds x 150 profiles, "
-                f"cores busy): {el:.1f} s measured, {pr:.1f} s projected ({el / pr:.2f})",
-                flush=True,
-            )
+        for spec in (paper, convergence) if args.convergence_systems else (paper,):
+            check_systems(spec, projections[spec.name])
 
     if args.skip_quick:
         return

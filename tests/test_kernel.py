@@ -153,6 +153,29 @@ def test_superposed_columns_equal_scaled_profiles(case_bridge):
     np.testing.assert_allclose(got.history / scale_h, want.history / scale_h, rtol=0, atol=1e-9)
 
 
+def test_superposed_copies_track_peaks_like_the_integrated_columns(case_bridge):
+    """Output columns that are exact copies of the integrated ones (s = 1, in any order,
+    repeated) go through the superposed peak tracking (bounds from the integrated
+    columns, a column formed only where searched or refined) and must give, bit for bit,
+    the peaks, points and times of those columns tracked directly."""
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 4, seed=5)
+    sys, ex, s0, pts = _setup(case_bridge, train, 71.0, prof, 1e-3, integrator="exact-modal", free=0.6)
+    want = kernel.integrate(sys, ex, s0, pts)
+    base = np.array([0, 3, 1, 4, 2, 3, 0])
+    got = kernel.integrate(sys, ex, s0, pts, superposition=(base, np.ones(base.size)))
+    for key in (
+        "peak_deflection",
+        "peak_acceleration",
+        "deflection_point",
+        "acceleration_point",
+        "deflection_time",
+        "acceleration_time",
+    ):
+        np.testing.assert_array_equal(getattr(got, key), getattr(want, key)[base])
+    assert got.steps == want.steps
+
+
 def test_superposition_is_checked(case_bridge):
     train = Train("two", get_train("railjet").vehicles[:2])
     prof = harmonic_profiles(german_spectrum(0.0), 2, seed=3)

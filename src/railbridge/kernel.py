@@ -609,53 +609,57 @@ def pair_sums(half: np.ndarray, sums: np.ndarray, q: np.ndarray, p: int) -> floa
 
     The points are symmetric about midspan and odd (even) modes are symmetric
     (antisymmetric), so a mirror pair holds ``S + A`` and ``S - A``: the pair's
-    maximum is ``|S| + |A|``, on the side where S and A have the same sign. Up to six
-    modes (``half`` padded with zero rows) the pairs are one loop over the points that
-    vectorises, each sum over the modes in order; more modes take a loop per mode.
+    maximum is ``|S| + |A|``, on the side where S and A have the same sign. ``half`` is
+    padded with zero rows to six modes at least: the pairs are then one loop over the
+    points that vectorises, each sum over the modes in order; more modes take a loop
+    per mode.
     """
+    # No branch around the loops, and ``sums[0, k]`` rather than a row view: either made
+    # numba count references to the arrays on every call (atomic, about 9 ns each here),
+    # and this runs for every column searched.
     N = q.shape[0]
     H = half.shape[1]
-    sym, anti = sums[0], sums[1]
-    if half.shape[0] == 6:
-        q0 = q[0, p]
-        q1 = q[1, p] if N > 1 else 0.0
-        q2 = q[2, p] if N > 2 else 0.0
-        q3 = q[3, p] if N > 3 else 0.0
-        q4 = q[4, p] if N > 4 else 0.0
-        q5 = q[5, p] if N > 5 else 0.0
-        for k in range(H):
-            sym[k] = half[0, k] * q0 + half[2, k] * q2 + half[4, k] * q4
-            anti[k] = half[1, k] * q1 + half[3, k] * q3 + half[5, k] * q5
-    else:
-        for k in range(H):
-            sym[k] = 0.0
-            anti[k] = 0.0
-        for n in range(0, N, 2):
-            qn = q[n, p]
-            for k in range(H):
-                sym[k] += half[n, k] * qn
-        for n in range(1, N, 2):
-            qn = q[n, p]
-            for k in range(H):
-                anti[k] += half[n, k] * qn
-    best = 0.0
+    # Modes beyond N (at most six) are zero rows of ``half``: read row 0 there, times 0.
+    q0 = q[0, p]
+    q1 = q[min(1, N - 1), p] * (N > 1)
+    q2 = q[min(2, N - 1), p] * (N > 2)
+    q3 = q[min(3, N - 1), p] * (N > 3)
+    q4 = q[min(4, N - 1), p] * (N > 4)
+    q5 = q[min(5, N - 1), p] * (N > 5)
     for k in range(H):
-        best = max(best, abs(sym[k]) + abs(anti[k]))
-    return best
+        sums[0, k] = half[0, k] * q0 + half[2, k] * q2 + half[4, k] * q4
+        sums[1, k] = half[1, k] * q1 + half[3, k] * q3 + half[5, k] * q5
+    for n in range(6, N):
+        qn = q[n, p]
+        for k in range(H):
+            sums[n % 2, k] += half[n, k] * qn
+    # Four running maxima: one chain waits on each max in turn (the compiler does not
+    # vectorise a max reduction without fast-math); the maximum does not depend on the order.
+    b0 = b1 = b2 = b3 = 0.0
+    k = 0
+    while k + 4 <= H:
+        b0 = max(b0, abs(sums[0, k]) + abs(sums[1, k]))
+        b1 = max(b1, abs(sums[0, k + 1]) + abs(sums[1, k + 1]))
+        b2 = max(b2, abs(sums[0, k + 2]) + abs(sums[1, k + 2]))
+        b3 = max(b3, abs(sums[0, k + 3]) + abs(sums[1, k + 3]))
+        k += 4
+    while k < H:
+        b0 = max(b0, abs(sums[0, k]) + abs(sums[1, k]))
+        k += 1
+    return max(max(b0, b1), max(b2, b3))
 
 
 @_stage
 def best_point(sums: np.ndarray, K: int) -> int:
     """The point of the largest pair in ``sums`` (the first, if tied): of the pair, the
     one where S and A have the same sign."""
-    sym, anti = sums[0], sums[1]
     best, at = -1.0, 0
-    for k in range(sym.shape[0]):
-        v = abs(sym[k]) + abs(anti[k])
+    for k in range(sums.shape[1]):
+        v = abs(sums[0, k]) + abs(sums[1, k])
         if v > best:
             best = v
             at = k
-    return at if sym[at] * anti[at] >= 0.0 else K - 1 - at
+    return at if sums[0, at] * sums[1, at] >= 0.0 else K - 1 - at
 
 
 parabola_peak = _jit(_parabola_peak)
@@ -720,7 +724,10 @@ def update_peaks(
     (``not refine``), where the acceleration has a corner.
     """
     N, P = q.shape
-    K = pk.shapes.shape[0]
+    # Arrays passed to a call are read out of ``pk`` once: a field read inside the loops
+    # counted a reference to it at every call (atomic, about 9 ns each here).
+    shapes, half, sums, q_last, ddq_last = pk.shapes, pk.half, pk.sums, pk.q_last, pk.ddq_last
+    K = shapes.shape[0]
     for p in range(P):  # the sample after the largest one has come: refine
         if pk.w_pending[p]:
             pk.w_peak[p] = parabola_peak(
@@ -729,7 +736,7 @@ def update_peaks(
                 pk.w_time[p],
                 pk.w[p],
                 t,
-                value_at(pk.shapes, q, pk.w_point[p], p),
+                value_at(shapes, q, pk.w_point[p], p),
             )
         pk.w_pending[p] = False
         if pk.a_pending[p]:
@@ -739,7 +746,7 @@ def update_peaks(
                 pk.a_time[p],
                 pk.a[p],
                 t,
-                value_at(pk.shapes, ddq, pk.a_point[p], p),
+                value_at(shapes, ddq, pk.a_point[p], p),
             )
         pk.a_pending[p] = False
     bw, ba = bound[0], bound[1]
@@ -757,29 +764,29 @@ def update_peaks(
     # slower in benchmarks/bench_kernel.py.
     for p in range(P):
         if bw[p] > pk.w[p]:
-            val = pair_sums(pk.half, pk.sums, q, p)
+            val = pair_sums(half, sums, q, p)
             if val > pk.w[p]:
-                at = best_point(pk.sums, K)
+                at = best_point(sums, K)
                 pk.w[p] = pk.w_peak[p] = val
                 pk.w_point[p] = at
                 pk.w_time[p] = t
-                pk.w_before[p] = value_at(pk.shapes, pk.q_last, at, p)
+                pk.w_before[p] = value_at(shapes, q_last, at, p)
                 pk.w_t_before[p] = pk.t_last[0]
                 pk.w_pending[p] = refine
         if ba[p] > pk.a[p]:
-            val = pair_sums(pk.half, pk.sums, ddq, p)
+            val = pair_sums(half, sums, ddq, p)
             if val > pk.a[p]:
-                at = best_point(pk.sums, K)
+                at = best_point(sums, K)
                 pk.a[p] = pk.a_peak[p] = val
                 pk.a_point[p] = at
                 pk.a_time[p] = t
-                pk.a_before[p] = value_at(pk.shapes, pk.ddq_last, at, p)
+                pk.a_before[p] = value_at(shapes, ddq_last, at, p)
                 pk.a_t_before[p] = pk.t_last[0]
                 pk.a_pending[p] = refine
     for n in range(N):
         for p in range(P):
-            pk.q_last[n, p] = q[n, p]
-            pk.ddq_last[n, p] = ddq[n, p]
+            q_last[n, p] = q[n, p]
+            ddq_last[n, p] = ddq[n, p]
 
 
 @_stage
@@ -807,17 +814,18 @@ def update_superposed_peaks(
     """
     N = q.shape[0]
     P = bound.shape[1]
-    K = pk.shapes.shape[0]
-    col = pk.column
+    # Read out of ``pk`` once (see update_peaks).
+    shapes, half, sums, q_last, ddq_last, col = pk.shapes, pk.half, pk.sums, pk.q_last, pk.ddq_last, pk.column
+    K = shapes.shape[0]
     for p in range(P):  # the sample after the largest one has come: refine
         if pk.w_pending[p]:
             column(q, base, scale, p, col)
-            now = value_at(pk.shapes, col, pk.w_point[p], 0)
+            now = value_at(shapes, col, pk.w_point[p], 0)
             pk.w_peak[p] = parabola_peak(pk.w_t_before[p], pk.w_before[p], pk.w_time[p], pk.w[p], t, now)
         pk.w_pending[p] = False
         if pk.a_pending[p]:
             column(ddq, base, scale, p, col)
-            now = value_at(pk.shapes, col, pk.a_point[p], 0)
+            now = value_at(shapes, col, pk.a_point[p], 0)
             pk.a_peak[p] = parabola_peak(pk.a_t_before[p], pk.a_before[p], pk.a_time[p], pk.a[p], t, now)
         pk.a_pending[p] = False
     peak_bounds(pk.phi_max, runs, scale, q, ddq, bound)
@@ -828,34 +836,34 @@ def update_superposed_peaks(
     for p in range(P):
         if bw[p] > pk.w[p]:
             column(q, base, scale, p, col)
-            val = pair_sums(pk.half, pk.sums, col, 0)
+            val = pair_sums(half, sums, col, 0)
             if val > pk.w[p]:
-                at = best_point(pk.sums, K)
+                at = best_point(sums, K)
                 pk.w[p] = pk.w_peak[p] = val
                 pk.w_point[p] = at
                 pk.w_time[p] = t
-                column(pk.q_last, base, scale, p, col)
-                pk.w_before[p] = value_at(pk.shapes, col, at, 0)
+                column(q_last, base, scale, p, col)
+                pk.w_before[p] = value_at(shapes, col, at, 0)
                 pk.w_t_before[p] = pk.t_last[0]
                 pk.w_pending[p] = refine
         if ba[p] > pk.a[p]:
             column(ddq, base, scale, p, col)
-            val = pair_sums(pk.half, pk.sums, col, 0)
+            val = pair_sums(half, sums, col, 0)
             if val > pk.a[p]:
-                at = best_point(pk.sums, K)
+                at = best_point(sums, K)
                 pk.a[p] = pk.a_peak[p] = val
                 pk.a_point[p] = at
                 pk.a_time[p] = t
-                column(pk.ddq_last, base, scale, p, col)
-                pk.a_before[p] = value_at(pk.shapes, col, at, 0)
+                column(ddq_last, base, scale, p, col)
+                pk.a_before[p] = value_at(shapes, col, at, 0)
                 pk.a_t_before[p] = pk.t_last[0]
                 pk.a_pending[p] = refine
     # The previous sample is kept of the integrated columns only: fewer than the output
     # columns when they are superposed.
     for n in range(N):
         for p in range(q.shape[1]):
-            pk.q_last[n, p] = q[n, p]
-            pk.ddq_last[n, p] = ddq[n, p]
+            q_last[n, p] = q[n, p]
+            ddq_last[n, p] = ddq[n, p]
 
 
 @_stage
