@@ -153,6 +153,25 @@ def test_superposed_columns_equal_scaled_profiles(case_bridge):
     np.testing.assert_allclose(got.history / scale_h, want.history / scale_h, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("modes", [1, 3, 8])
+def test_point_search_with_fewer_or_more_modes_than_its_six_rows(modes):
+    """The point search sums six rows of mode shapes in one loop (zero rows beyond the
+    bridge's modes) and adds any further modes after: with 1, 3 and 8 modes the kernel's
+    peaks and their points are those of the dense path, which searches every point."""
+    from railbridge.bridge import Bridge
+
+    bridge = Bridge(20.0, 5e5, 5.0, 0.01, modes)
+    train = Train("one", get_train("railjet").vehicles[1:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 3, seed=4)
+    sys, ex, s0, pts = _setup(bridge, train, 70.0, prof, 5e-4, 0.0, 0.3, integrator="exact-modal", points=31)
+    a = integrate_numpy(sys, ex, s0, pts)
+    b = kernel.integrate(sys, ex, s0, pts)
+    for key in ("peak_deflection", "peak_acceleration"):
+        np.testing.assert_allclose(getattr(b, key), getattr(a, key), rtol=1e-9)
+    for key in ("deflection_point", "acceleration_point"):
+        np.testing.assert_array_equal(getattr(b, key), getattr(a, key))
+
+
 def test_superposed_copies_track_peaks_like_the_integrated_columns(case_bridge):
     """Output columns that are exact copies of the integrated ones (s = 1, in any order,
     repeated) go through the superposed peak tracking (bounds from the integrated

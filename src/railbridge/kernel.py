@@ -685,7 +685,7 @@ def peak_bounds(
 ) -> None:
     """The bound B (eq. M16) of |w| and |w''| for every output column, formed from the
     integrated columns ``q``, ``q''`` through the superposition (M24) without storing
-    the output columns: each stretch of ``mx.runs`` is one loop over contiguous columns."""
+    the output columns: each stretch of ``runs`` is one loop over contiguous columns."""
     N = q.shape[0]
     bw, ba = bound[0], bound[1]
     for p in range(bw.shape[0]):
