@@ -69,10 +69,20 @@ def check_systems(spec, proj: dict) -> None:
     mid_m = len({x.index[2] for x in sy}) // 2
     for span in spec.spans:
         picks.append(next(x for x in sy if x.span == span and x.index[1] == mid_f and x.index[2] == mid_m))
-    os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(proj["workers"], mp_context=ctx, initializer=_warm) as pool:
-        measured = list(pool.map(_measure, [spec.to_json()] * len(picks), [s.index for s in picks]))
+    # One BLAS thread in the workers: set before they start (they import numpy first),
+    # and put back after, for the rest of this script.
+    saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    os.environ.update(dict.fromkeys(saved, "1"))
+    try:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(proj["workers"], mp_context=ctx, initializer=_warm) as pool:
+            measured = list(pool.map(_measure, [spec.to_json()] * len(picks), [s.index for s in picks]))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     total_m = total_p = 0.0
     for s, el in zip(picks, measured, strict=True):
         pr = (

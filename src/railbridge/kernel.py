@@ -221,7 +221,8 @@ class Mix(NamedTuple):
 
     Output column j is ``c_0 + s_j (c_b - c_0)`` of the integrated columns c (``c_0`` the
     perfect rail, ``b = base[j]``, ``s = scale[j]``); ``s = 1`` copies ``c_b``. The peaks
-    are searched on the output columns ``q``, ``dq``, ``ddq``, which are the state's own
+    are tracked from the integrated columns (``update_superposed_peaks``); the output
+    columns' ``q`` and ``dq`` serve the free-vibration test (M17), and are the state's own
     arrays when every output column is integrated (``active`` False).
     """
 
@@ -231,7 +232,6 @@ class Mix(NamedTuple):
     runs: np.ndarray  # (R, 3) stretches (j0, j1, b0) of consecutive columns, one factor
     q: np.ndarray  # (N, P_out)
     dq: np.ndarray
-    ddq: np.ndarray
 
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -1313,14 +1313,14 @@ def _mix(st: State, superposition: tuple[np.ndarray, np.ndarray] | None) -> Mix:
     """The output columns (eq. M24): the integrated ones themselves, or superpositions."""
     if superposition is None:
         P = st.q.shape[1]
-        return Mix(False, np.arange(P), np.ones(P), np.zeros((0, 3), np.int64), st.q, st.dq, st.ddq)
+        return Mix(False, np.arange(P), np.ones(P), np.zeros((0, 3), np.int64), st.q, st.dq)
     base = np.ascontiguousarray(superposition[0], np.int64)
     scale = np.ascontiguousarray(superposition[1], float)
     if base.ndim != 1 or base.shape != scale.shape or base.size == 0:
         raise ValueError("superposition: base and scale must be two 1-D arrays of the same length")
     if base.min() < 0 or base.max() >= st.q.shape[1] or not np.all(np.isfinite(scale)):
         raise ValueError("superposition: base must index the integrated columns, scale be finite")
-    arrays = [_superposed(x, base, scale) for x in st[:3]]
+    arrays = [_superposed(x, base, scale) for x in st[:2]]
     # a new stretch wherever the base does not advance by one or the factor changes
     cut = np.flatnonzero((np.diff(base) != 1) | (np.diff(scale) != 0.0)) + 1
     j0 = np.concatenate([[0], cut])
