@@ -17,7 +17,10 @@ damping), the middle frequency with the heaviest mass (steel) and the highest fr
 with the lightest mass (prestressed concrete damping); speeds 25-95 m/s; other profiles
 (seed 7).
 
-Usage: python benchmarks/bench_accuracy.py [--profiles 20] [--cache FILE] [--sweep] [--holdout]
+``--seed`` and ``--profiles`` draw other and more profiles on either grid (a further check
+of a rule chosen on the defaults).
+
+Usage: python benchmarks/bench_accuracy.py [--profiles 20] [--seed S] [--cache FILE] [--sweep] [--holdout]
 """
 
 from __future__ import annotations
@@ -114,10 +117,11 @@ def main() -> None:
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--holdout", action="store_true", help="the second grid, not used to choose the rule")
+    ap.add_argument("--seed", type=int, help="profiles' seed (default 2019, or 7 with --holdout)")
     args = ap.parse_args()
     global SPEEDS
     train = get_train("railjet")
-    seed = 7 if args.holdout else 2019
+    seed = args.seed if args.seed is not None else 7 if args.holdout else 2019
     if args.holdout:
         SPEEDS = tuple(float(v) for v in range(25, 96, 10))
     profiles = harmonic_profiles(german_spectrum(1.0), args.profiles, seed=seed)

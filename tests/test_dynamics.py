@@ -28,27 +28,30 @@ def test_halving_auto_time_step_changes_peaks_below_half_percent(case_bridge, ra
 
 
 def test_auto_time_step_rule(case_bridge, railjet):
-    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (n * 78.75 Hz), n = 16 (exact-modal,
+    # Highest bridge mode 25 * 3.15 Hz dominates: dt = 1 / (n * 78.75 Hz), n = 13 (exact-modal,
     # the default) or 50 (Newmark).
-    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (16 * 78.75))
+    assert auto_time_step(case_bridge, railjet, 50.0, 2.0) == pytest.approx(1 / (13 * 78.75))
     assert auto_time_step(case_bridge, railjet, 50.0, 2.0, integrator="newmark") == pytest.approx(
         1 / (50 * 78.75)
     )
     # At very high speed over short wavelengths the rail excitation takes over.
-    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (16 * 200.0))
+    assert auto_time_step(case_bridge, railjet, 200.0, 1.0) == pytest.approx(1 / (13 * 200.0))
 
 
 def test_auto_time_step_rule_for_stiff_bridges(railjet):
-    """Exact-modal (eq. M18): f_N in full up to 156.25 Hz, then 156.25 Hz (2500 steps per
-    second) until 0.75 f_N exceeds it; Newmark always resolves f_N in full."""
+    """Exact-modal (eq. M18): f_N in full (13 steps per period) up to 156.25 Hz, then
+    156.25 Hz (2031.25 steps per second) until 12 steps per period of f_N is more; Newmark
+    always resolves f_N in full."""
     from railbridge.bridge import Bridge
 
     stiff = Bridge(10.0, 2e5, 16.928, 0.005, 5)  # f_N = 423.2 Hz
-    assert auto_time_step(stiff, railjet, 50.0, 2.0) == pytest.approx(1 / (16 * 0.75 * 25 * 16.928))
+    assert auto_time_step(stiff, railjet, 50.0, 2.0) == pytest.approx(1 / (12 * 25 * 16.928))
     newmark = auto_time_step(stiff, railjet, 50.0, 2.0, integrator="newmark")
     assert newmark == pytest.approx(1 / (50 * 25 * 16.928))
-    middle = Bridge(20.0, 5e5, 7.2, 0.005, 5)  # f_N = 180 Hz: 12.5 steps per period
-    assert auto_time_step(middle, railjet, 50.0, 2.0) == pytest.approx(1 / 2500)
+    middle = Bridge(20.0, 5e5, 6.5, 0.005, 5)  # f_N = 162.5 Hz: 12.5 steps per period
+    assert auto_time_step(middle, railjet, 50.0, 2.0) == pytest.approx(1 / 2031.25)
+    soft = Bridge(20.0, 5e5, 6.0, 0.005, 5)  # f_N = 150 Hz: in full
+    assert auto_time_step(soft, railjet, 50.0, 2.0) == pytest.approx(1 / (13 * 150.0))
     # An explicit n scales the whole rule.
     assert auto_time_step(middle, railjet, 50.0, 2.0, steps_per_period=32) == pytest.approx(1 / 5000)
 

@@ -177,7 +177,7 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
         case_bridge, railjet, [50.0, 80.0], prof, time_step=1 / (100 * 78.75), integrator="newmark"
     )
     em = simulate(case_bridge, railjet, [50.0, 80.0], prof, integrator="exact-modal")
-    assert float(em.time_step[0]) == pytest.approx(1 / (16 * 78.75))
+    assert float(em.time_step[0]) == pytest.approx(1 / (13 * 78.75))
     for k in ("peak_deflection", "peak_acceleration"):
         np.testing.assert_allclose(em[k].values, fine[k].values, rtol=5e-3)
     half = simulate(
@@ -192,7 +192,7 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
 
 
 # The stiffest 10 m bridge of the EN 1991-2 band (its upper bound, 16.927 Hz; the relaxed
-# part of the rule, 12 steps per period of f_N), the case study (16 per period of f_N) and
+# part of the rule, 12 steps per period of f_N), the case study (13 per period of f_N) and
 # the most sensitive bridge of the holdout grid of benchmarks/bench_accuracy.py (12.5 m,
 # 14.33 Hz, the lightest mass: 0.58 % off at 8 steps per period of f_N).
 @pytest.mark.parametrize(
@@ -202,7 +202,8 @@ def test_exact_modal_agrees_with_fine_newmark(case_bridge, railjet):
 def test_automatic_step_within_half_percent_of_converged_reference(railjet, span, frequency, mass):
     """The default rule (exact-modal, eq. M18) against Newmark at a quarter of the former
     automatic step: every single peak within 0.5 % (a subset of benchmarks/bench_accuracy.py,
-    whose two grids give at most 0.25 % and 0.35 %)."""
+    whose two grids give at most 0.34 % and 0.41 %, and 0.42 % and 0.43 % with 60 other
+    profiles)."""
     from railbridge.bridge import Bridge
     from railbridge.irregularity import german_spectrum, harmonic_profiles
     from railbridge.system import resolved_frequency

@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 #: Default number of time steps per period of the fastest relevant vibration, per integrator.
-STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 16}
+STEPS_PER_PERIOD = {"newmark": 50, "exact-modal": 13}
 
 
 @dataclass(frozen=True)
@@ -130,13 +130,14 @@ def vehicle_frequency_max(train: Train) -> float:
 EXACT_MODAL_BAND = "capped"
 
 #: The exact-modal rule (eq. M18, docs/model.md): the highest mode ``f_N`` is resolved in
-#: full up to EXACT_MODAL_CAP [Hz] (2500 steps per second at n = 16); above it the resolved
-#: bridge frequency stays at the cap until EXACT_MODAL_FRACTION f_N exceeds it (12 of 16
-#: steps per period of f_N). Both were chosen on the accuracy grid of
-#: benchmarks/bench_accuracy.py and confirmed on a second grid of other spans, masses,
-#: damping, speeds and profiles (``--holdout``).
+#: full up to EXACT_MODAL_CAP [Hz] (13 steps per period, 2031.25 steps per second at the
+#: cap); above it the resolved bridge frequency stays at the cap until
+#: EXACT_MODAL_FRACTION f_N exceeds it (12 steps per period of f_N). Both were chosen on the
+#: accuracy grid of benchmarks/bench_accuracy.py and confirmed on a second grid of other
+#: spans, masses, damping, speeds and profiles (``--holdout``), and on both grids again with
+#: 60 other profiles each (``--profiles 60 --seed``).
 EXACT_MODAL_CAP = 156.25
-EXACT_MODAL_FRACTION = 0.75
+EXACT_MODAL_FRACTION = 12.0 / 13.0
 
 
 def resolved_frequency(

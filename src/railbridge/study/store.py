@@ -50,8 +50,10 @@ class StoreError(ValueError):
 #: exponent, at least MIN_PROFILES profiles; a format-2 store cannot be resumed without
 #: mixing the two rules, nor verified for lost integer chunks. 4: the exact-modal step of a
 #: stiff bridge no longer resolves f_N in full (eq. M18, ``EXACT_MODAL_CAP``), so its peaks
-#: differ from a format-3 store's within the rule's accuracy.
-STORE_FORMAT = 4
+#: differ from a format-3 store's within the rule's accuracy. 5: exact-modal at 13 steps
+#: per period of f_N (was 16) up to EXACT_MODAL_CAP, so a soft bridge's peaks differ from
+#: a format-4 store's within the rule's accuracy.
+STORE_FORMAT = 5
 GRID_DIMS: tuple[str, ...] = ("span", "frequency", "mass", "damping", "quality")
 #: Room for a system's numerical warnings (JSON list) in the store.
 WARNING_CHARS = 1000
