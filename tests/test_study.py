@@ -84,6 +84,24 @@ def test_same_store_for_1_and_2_workers_and_task_sizes(tmp_path):
     assert s3["tasks"] == 0
 
 
+def test_a_system_run_here_is_its_store_region_bit_for_bit(tmp_path):
+    """Dask's workers have one BLAS thread; this process is given two (``simulate`` then uses
+    one, the statistics two). The region ``run_system`` returns here is the stored one."""
+    from threadpoolctl import threadpool_limits
+
+    from railbridge.study import GRID_DIMS, run_system, systems
+
+    run_study(TINY, tmp_path / "s.zarr", workers=2)
+    stored = _load(tmp_path / "s.zarr")
+    system = systems(TINY)[-1]
+    with threadpool_limits(limits=2, user_api="blas"):
+        here = run_system(TINY, system)
+    region = stored.isel(dict(zip(GRID_DIMS, system.index, strict=True)))
+    assert len(here.data_vars) > 10
+    for name in here.data_vars:
+        np.testing.assert_array_equal(here[name].values.squeeze(), region[name].values, err_msg=name)
+
+
 def test_sigkill_and_resume_gives_identical_store(tmp_path):
     study = tmp_path / "tiny.toml"
     study.write_text(TINY_TOML)

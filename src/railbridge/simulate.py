@@ -2,7 +2,7 @@
 
 Every speed is an independent run of the batched kernel that integrates all
 profiles and the perfect-rail reference together; speeds run in parallel
-threads (the kernel releases the GIL). Profiles that are multiples of another (rail
+threads (the kernel releases the GIL), with one BLAS thread each. Profiles that are multiples of another (rail
 qualities sharing their phases) are integrated once and superposed (eq. M24).
 """
 
@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 import xarray as xr
+from threadpoolctl import threadpool_limits
 
 from . import kernel
 from .bridge import Bridge
@@ -164,7 +165,6 @@ def simulate(
     x_min, x_max = track_range(bridge, run_train, approach, float(vs.max() * dts.max()))
     h = _grid_step(run_profiles)
     plans = integration_batches(run_profiles, batch, backend)
-    inputs = [wheel_input(c.profiles, x_min, x_max, h, reference=c.reference) for c in plans]
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
 
     def one(k: int) -> list[PeakResult]:
@@ -181,11 +181,17 @@ def simulate(
     order = np.argsort(vs)  # slow speeds (long runs) first balances the threads
     results: list = [None] * vs.size
     workers = workers or os.cpu_count() or 1
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for done, (k, res) in enumerate(zip(order, pool.map(one, order), strict=True), 1):
-            results[k] = res
-            if progress is not None:
-                progress(done / vs.size)
+    # One BLAS thread: the matrices are small, and OpenBLAS's own threads, which spin after
+    # each call, took the cores from the kernel's threads (the case study's simulation ran
+    # 1.4x slower with two). It also makes the peaks independent of the BLAS threads of
+    # the caller, so a run's peaks equal a study worker's bit for bit.
+    with threadpool_limits(limits=1, user_api="blas"):
+        inputs = [wheel_input(c.profiles, x_min, x_max, h, reference=c.reference) for c in plans]
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for done, (k, res) in enumerate(zip(order, pool.map(one, order), strict=True), 1):
+                results[k] = res
+                if progress is not None:
+                    progress(done / vs.size)
     ds = _to_dataset(bridge, vs, dts, x_pts, results, n_prof, model, profiles)
     ds.attrs["warnings"] = json.dumps(notes)
     ds.attrs["integrator"] = integrator

@@ -52,10 +52,9 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
     """Simulate one system and reduce it to the store's variables (one region).
 
     The system's bridge is simulated with every rail quality of the study
-    (:func:`run_bridge`), as a study run does, so the result is the one the store holds:
-    bit for bit when the calling process uses one BLAS thread, as Dask's workers do
-    (``OPENBLAS_NUM_THREADS=1``); with more, the matrix products before the time stepping
-    round differently and peaks differ by about 1e-14 relative.
+    (:func:`run_bridge`), as a study run does, so the result is the one the store holds,
+    bit for bit: :func:`railbridge.simulate.simulate` uses one BLAS thread whatever the
+    caller's, and the statistics are checked against the store in the tests.
     """
     family = [s for s in systems(spec) if s.index[:4] == system.index[:4]]
     return run_bridge(spec, family, workers)[system.index[4]]
