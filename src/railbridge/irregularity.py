@@ -21,6 +21,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -194,6 +195,17 @@ class HarmonicProfiles:
     @property
     def n_profiles(self) -> int:
         return self.phase.shape[0]
+
+    @functools.cached_property
+    def phase_matrix(self) -> np.ndarray:
+        """(P, 2J) ``[A cos(phi), -A sin(phi)]``, with A only if each profile has its own.
+
+        ``Re sum_j A_pj exp(i phi_pj) x_j = phase_matrix @ [Re x; Im x]`` (x times the
+        shared amplitudes, if they are): the real part of a complex product at half its
+        work. Computed once per set (the vehicles' start state uses it at every speed).
+        """
+        amp = 1.0 if self.amplitude.ndim == 1 else self.amplitude
+        return np.hstack([amp * np.cos(self.phase), -amp * np.sin(self.phase)])
 
     def rows(self, start: int, stop: int) -> HarmonicProfiles:
         """Profiles ``start .. stop - 1`` of this set."""

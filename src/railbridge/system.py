@@ -470,36 +470,66 @@ def initial_state(
     harmonic = hp is not None
     start = activation_steps(sys) if harmonic and skip_approach else np.zeros(sys.n_int.size, np.int64)
     if hp is not None:
-        ph = np.exp(1j * hp.phase)  # (P, J), shared by every vehicle
-        shared = hp.amplitude.ndim == 1
-        if not shared:
-            ph = ph * hp.amplitude  # each profile's own amplitudes (stacked spectra)
-    for j in range(sys.n_int.size):
-        rows, axr, n = _vehicle_blocks(sys, j)
-        if n == 0 or profiles is None or profiles.n_profiles == 0:
-            continue
-        m, c, k = sys.m00[j, :n, :n], sys.c00[j, :n, :n], sys.k00[j, :n, :n]
-        k0w, c0w = sys.k0w[list(axr), :n].T, sys.c0w[list(axr), :n].T  # (n, a)
-        x_ax = sys.x0[list(axr)] + v * sys.dt * start[j]
-        if hp is not None:
-            w = hp.omega * v  # temporal frequencies of the harmonics
-            dyn = k[None] + 1j * w[:, None, None] * c[None] - (w**2)[:, None, None] * m[None]
-            rhs = -(k0w[None] + 1j * w[:, None, None] * c0w[None])  # (J, n, a)
-            lag = np.exp(1j * np.outer(hp.omega, x_ax))  # (J, a)
-            rhs = np.einsum("jna,ja->jn", rhs, lag)
-            if shared:
-                rhs = rhs * hp.amplitude[:, None]
-            e = np.linalg.solve(dyn, rhs[..., None])[..., 0]  # (J, n)
-            uva = (ph @ np.hstack([e, 1j * w[:, None] * e, -(w**2)[:, None] * e])).real.T
-            u[rows, col], vel[rows, col], acc[rows, col] = uva[:n], uva[n : 2 * n], uva[2 * n :]
-        else:
+        _stationary_vehicles(sys, hp, start, u, vel, acc, col)
+    elif profiles is not None and profiles.n_profiles > 0:
+        for j in range(sys.n_int.size):
+            rows, axr, n = _vehicle_blocks(sys, j)
+            if n == 0:
+                continue
+            x_ax = sys.x0[list(axr)] + v * sys.dt * start[j]
             r = excitation.at(x_ax)[0]  # (a, P)
-            u[rows, :] = -np.linalg.solve(k, k0w @ r)
+            u[rows, :] = -np.linalg.solve(sys.k00[j, :n, :n], sys.k0w[list(axr), :n].T @ r)
     if not harmonic:
         mm, cc, kk = assemble(sys, 0.0)
         f = force(sys, 0.0, excitation)
         acc = np.linalg.solve(mm, f - cc @ vel - kk @ u)
     return InitialState(u, vel, acc, start)
+
+
+def _stationary_vehicles(sys, hp: HarmonicProfiles, start, u, vel, acc, col) -> None:
+    """Fill the vehicles' rows of ``u, vel, acc`` (columns ``col``) with their stationary
+    response on the rigid approach at step ``start[j]`` (see :func:`initial_state`).
+
+    Per harmonic j the response is ``e_j = H(w_j) sum_a g_a(w_j) exp(i Omega_j x_a)`` with
+    ``H = (K00 + i w C00 - w^2 M00)^-1`` and ``g_a = -(k0w_a + i w c0w_a)``: the solves
+    depend on the vehicle's matrices only, so they are done once per kind of vehicle and
+    axle, and each vehicle then only weighs them with its own axle positions. The profiles'
+    part, ``Re sum_j A_pj exp(i phi_pj) (e_j, i w e_j, -w^2 e_j)``, is one real matrix
+    product for all vehicles (:attr:`HarmonicProfiles.phase_matrix`).
+    """
+    v = sys.speed
+    w = hp.omega * v  # temporal frequencies of the harmonics
+    shared = hp.amplitude.ndim == 1
+    solved: dict[bytes, np.ndarray] = {}
+    cols, where = [], []
+    for j in range(sys.n_int.size):
+        rows, axr, n = _vehicle_blocks(sys, j)
+        if n == 0:
+            continue
+        m, c, k = sys.m00[j, :n, :n], sys.c00[j, :n, :n], sys.k00[j, :n, :n]
+        k0w, c0w = sys.k0w[list(axr), :n].T, sys.c0w[list(axr), :n].T  # (n, a)
+        kind = b"".join(a.tobytes() for a in (m, c, k, k0w, c0w))
+        if kind not in solved:
+            dyn = k[None] + 1j * w[:, None, None] * c[None] - (w**2)[:, None, None] * m[None]
+            solved[kind] = np.linalg.solve(dyn, -(k0w[None] + 1j * w[:, None, None] * c0w[None]))
+        x_ax = sys.x0[list(axr)] + v * sys.dt * start[j]
+        e = np.einsum("jna,ja->jn", solved[kind], np.exp(1j * np.outer(hp.omega, x_ax)))  # (J, n)
+        if shared:
+            e = e * hp.amplitude[:, None]
+        cols += [e, 1j * w[:, None] * e, -(w**2)[:, None] * e]
+        where.append((rows, n))
+    if not cols:
+        return
+    x = np.hstack(cols)  # (J, 3 n per vehicle)
+    uva = (hp.phase_matrix @ np.vstack([x.real, x.imag])).T
+    at = 0
+    for rows, n in where:
+        u[rows, col], vel[rows, col], acc[rows, col] = (
+            uva[at : at + n],
+            uva[at + n : at + 2 * n],
+            uva[at + 2 * n : at + 3 * n],
+        )
+        at += 3 * n
 
 
 def assemble(
