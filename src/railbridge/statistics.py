@@ -676,11 +676,18 @@ def analyse(
             "resamples": resamples,
             "seed": seed,
         }
+        reasons = {q: not_estimable_reason(ds[f"peak_{q}"], MIN_BOOTSTRAP_PROFILES) for q, _ in QUANTITIES}
+        fit = [q for q, reason in reasons.items() if reason is None]
+        if fit:
+            # One call for every quantity that can be estimated: the draws are the same for
+            # all columns (one seed per resample size), so they are drawn and counted once.
+            stacked = xr.concat([ds[f"peak_{q}"] for q in fit], dim="quantity", coords="minimal")
+            cv_all = convergence(bootstrap(stacked, resamples=resamples, seed=seed), limits)
         for q, _ in QUANTITIES:
             peaks = ds[f"peak_{q}"]
-            reason = not_estimable_reason(peaks, MIN_BOOTSTRAP_PROFILES)
+            reason = reasons[q]
             if reason is None:
-                cv = convergence(bootstrap(peaks, resamples=resamples, seed=seed), limits)
+                cv = cv_all.isel(quantity=fit.index(q))
                 out[f"required_profiles_mean_{q}"] = cv["required_means"].assign_attrs(attrs)
                 out[f"required_profiles_std_{q}"] = cv["required_stds"].assign_attrs(attrs)
                 continue
