@@ -200,8 +200,8 @@ class HarmonicProfiles:
     def phase_matrix(self) -> np.ndarray:
         """(P, 2J) ``[A cos(phi), -A sin(phi)]``, with A only if each profile has its own.
 
-        ``Re sum_j A_pj exp(i phi_pj) x_j = phase_matrix @ [Re x; Im x]`` (x times the
-        shared amplitudes, if they are): the real part of a complex product at half its
+        ``Re sum_j A_pj exp(i phi_pj) x_j = phase_matrix @ [Re x; Im x]``, where x carries
+        the amplitudes if they are shared: the real part of a complex product at half its
         work. Computed once per set (the vehicles' start state uses it at every speed).
         """
         amp = 1.0 if self.amplitude.ndim == 1 else self.amplitude

@@ -184,7 +184,8 @@ def simulate(
     # One BLAS thread: the matrices are small, and OpenBLAS's own threads, which spin after
     # each call, took the cores from the kernel's threads (the case study's simulation ran
     # 1.4x slower with two). It also makes the peaks independent of the BLAS threads of
-    # the caller, so a run's peaks equal a study worker's bit for bit.
+    # the caller, so a run's peaks equal a study worker's bit for bit. (The limit is the
+    # process's: simulate calls in several threads of one caller share it.)
     with threadpool_limits(limits=1, user_api="blas"):
         inputs = [wheel_input(c.profiles, x_min, x_max, h, reference=c.reference) for c in plans]
         with ThreadPoolExecutor(max_workers=workers) as pool:

@@ -486,7 +486,15 @@ def initial_state(
     return InitialState(u, vel, acc, start)
 
 
-def _stationary_vehicles(sys, hp: HarmonicProfiles, start, u, vel, acc, col) -> None:
+def _stationary_vehicles(
+    sys: CoupledSystem,
+    hp: HarmonicProfiles,
+    start: np.ndarray,
+    u: np.ndarray,
+    vel: np.ndarray,
+    acc: np.ndarray,
+    col: slice,
+) -> None:
     """Fill the vehicles' rows of ``u, vel, acc`` (columns ``col``) with their stationary
     response on the rigid approach at step ``start[j]`` (see :func:`initial_state`).
 
@@ -500,7 +508,7 @@ def _stationary_vehicles(sys, hp: HarmonicProfiles, start, u, vel, acc, col) -> 
     v = sys.speed
     w = hp.omega * v  # temporal frequencies of the harmonics
     shared = hp.amplitude.ndim == 1
-    solved: dict[bytes, np.ndarray] = {}
+    solved: dict[tuple[int, int, bytes], np.ndarray] = {}
     cols, where = [], []
     for j in range(sys.n_int.size):
         rows, axr, n = _vehicle_blocks(sys, j)
@@ -508,7 +516,7 @@ def _stationary_vehicles(sys, hp: HarmonicProfiles, start, u, vel, acc, col) -> 
             continue
         m, c, k = sys.m00[j, :n, :n], sys.c00[j, :n, :n], sys.k00[j, :n, :n]
         k0w, c0w = sys.k0w[list(axr), :n].T, sys.c0w[list(axr), :n].T  # (n, a)
-        kind = b"".join(a.tobytes() for a in (m, c, k, k0w, c0w))
+        kind = (n, len(axr), b"".join(a.tobytes() for a in (m, c, k, k0w, c0w)))
         if kind not in solved:
             dyn = k[None] + 1j * w[:, None, None] * c[None] - (w**2)[:, None, None] * m[None]
             solved[kind] = np.linalg.solve(dyn, -(k0w[None] + 1j * w[:, None, None] * c0w[None]))

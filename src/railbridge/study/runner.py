@@ -53,8 +53,8 @@ def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
 
     The system's bridge is simulated with every rail quality of the study
     (:func:`run_bridge`), as a study run does, so the result is the one the store holds,
-    bit for bit: :func:`railbridge.simulate.simulate` uses one BLAS thread whatever the
-    caller's, and the statistics are checked against the store in the tests.
+    bit for bit (:func:`railbridge.simulate.simulate` uses one BLAS thread whatever the
+    caller's; tested in a process with two).
     """
     family = [s for s in systems(spec) if s.index[:4] == system.index[:4]]
     return run_bridge(spec, family, workers)[system.index[4]]
