@@ -619,7 +619,7 @@ def pair_sums(half: np.ndarray, sums: np.ndarray, q: np.ndarray, p: int) -> floa
     # and this runs for every column searched.
     N = q.shape[0]
     H = half.shape[1]
-    # Modes beyond N (at most six) are zero rows of ``half``: read row 0 there, times 0.
+    # Modes beyond N (up to the sixth) are zero rows of ``half``: read row N - 1 there, times 0.
     q0 = q[0, p]
     q1 = q[min(1, N - 1), p] * (N > 1)
     q2 = q[min(2, N - 1), p] * (N > 2)
