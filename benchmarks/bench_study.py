@@ -5,9 +5,12 @@ Prints:
   time goes per span, for the Newmark and the exact-modal integrators;
 * one full system of the shortest, stiffest span timed against its projection;
 * the `quick` preset on a LocalCluster with 1 and 2 workers (median of --repeats runs) and the
-  per-task scheduling overhead (wall time of the run minus the tasks' own compute time).
+  per-task scheduling overhead (wall time of the run minus the tasks' own compute time);
+* the `quick` preset on an already running cluster of 1 and 2 workers (``run_study`` with
+  ``scheduler=``, after one untimed study on it), which separates how the study's own work
+  scales from the fixed cost of starting and stopping a LocalCluster.
 
-Usage: python benchmarks/bench_study.py [--repeats 3]
+Usage: python benchmarks/bench_study.py [--repeats 3] [--skip-plan] [--skip-system] [--skip-quick]
 """
 
 from __future__ import annotations
@@ -104,6 +107,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-system", action="store_true", help="skip the measured systems")
     ap.add_argument("--skip-quick", action="store_true")
+    ap.add_argument("--skip-plan", action="store_true", help="skip the projections and measured systems")
     ap.add_argument(
         "--convergence-systems", action="store_true", help="also measure the convergence preset's systems"
     )
@@ -111,7 +115,8 @@ def main() -> None:
 
     paper, convergence = preset("paper"), preset("convergence")
     projections = {}
-    for spec in (paper, dataclasses.replace(paper, integrator="newmark"), convergence):
+    planned = (paper, dataclasses.replace(paper, integrator="newmark"), convergence)
+    for spec in () if args.skip_plan else planned:
         p = plan(spec)
         spans = ", ".join(f"{k} m: {format_seconds(v)}" for k, v in p["seconds_by_span"].items())
         print(
@@ -127,7 +132,7 @@ def main() -> None:
         if spec.integrator == "exact-modal":
             projections[spec.name] = p
 
-    if not args.skip_system:
+    if not (args.skip_system or args.skip_plan):
         for spec in (paper, convergence) if args.convergence_systems else (paper,):
             check_systems(spec, projections[spec.name])
 
@@ -159,6 +164,38 @@ def main() -> None:
     print(
         f"quick preset, 1 worker: share of the run (after the LocalCluster is up) spent outside "
         f"the tasks' compute: {100 * statistics.median(overhead):.1f} %"
+    )
+    running_cluster(quick, args.repeats)
+
+
+def running_cluster(spec, repeats: int) -> None:
+    """The study on a cluster that is already up and has run one study (imports and the
+    kernel's cache loaded), as on a shared cluster; 1 and 2 workers interleaved."""
+    from dask.distributed import LocalCluster
+
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    clusters = {
+        w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None)
+        for w in (1, 2)
+    }
+    try:
+        for k in range(repeats + 1):
+            for w, cluster in clusters.items():
+                d = Path(tempfile.mkdtemp())
+                try:
+                    t0 = time.perf_counter()
+                    run_study(spec, d / "q.zarr", scheduler=cluster.scheduler_address)
+                    if k:  # the first study on a cluster warms it
+                        walls[w].append(time.perf_counter() - t0)
+                finally:
+                    shutil.rmtree(d, ignore_errors=True)
+    finally:
+        for cluster in clusters.values():
+            cluster.close()
+    m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+    print(
+        f"quick preset on a running cluster: 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
+        f"(medians of {repeats}); speed-up {m1 / m2:.2f}x"
     )
 
 
