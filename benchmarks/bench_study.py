@@ -170,7 +170,8 @@ def main() -> None:
 
 def running_cluster(spec, repeats: int) -> None:
     """The study on a cluster that is already up and has run one study (imports and the
-    kernel's cache loaded), as on a shared cluster; 1 and 2 workers interleaved."""
+    kernel's cache loaded), as on a shared cluster; 1 and 2 workers interleaved. Both
+    clusters stay up throughout: the idle one's workers only send heartbeats."""
     from dask.distributed import LocalCluster
 
     walls: dict[int, list[float]] = {1: [], 2: []}
