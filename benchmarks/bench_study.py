@@ -4,8 +4,10 @@ Prints:
 * the `paper` preset's projected wall time on this machine (short calibration) and where the
   time goes per span, for the Newmark and the exact-modal integrators;
 * one full system of the shortest, stiffest span timed against its projection;
-* the `quick` preset on a LocalCluster with 1 and 2 workers (median of --repeats runs) and the
-  per-task scheduling overhead (wall time of the run minus the tasks' own compute time);
+* the `quick` preset on a fresh LocalCluster with 1 and 2 workers (median of --repeats runs),
+  split into starting the cluster and the rest, and the per-task scheduling overhead (wall
+  time of the run minus the tasks' own compute time);
+* ``railbridge study run quick --workers 1|2`` end to end, as a user runs it;
 * the `quick` preset on an already running cluster of 1 and 2 workers (``run_study`` with
   ``scheduler=``, after one untimed study on it), which separates how the study's own work
   scales from the fixed cost of starting and stopping a LocalCluster.
@@ -140,6 +142,7 @@ def main() -> None:
         return
     quick = preset("quick")
     walls: dict[int, list[float]] = {1: [], 2: []}
+    starts: dict[int, list[float]] = {1: [], 2: []}
     overhead = []
     for _ in range(args.repeats):
         for w in (1, 2):
@@ -148,6 +151,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 stats = run_study(quick, d / "q.zarr", workers=w)
                 walls[w].append(time.perf_counter() - t0)
+                starts[w].append(stats.get("cluster_seconds", 0.0))
                 task_s = float(np.nansum(xr.open_zarr(d / "q.zarr", consolidated=False).task_seconds.values))
                 if w == 1:
                     # Outside the tasks' own compute, after the cluster is up: scheduling,
@@ -157,15 +161,48 @@ def main() -> None:
             finally:
                 shutil.rmtree(d, ignore_errors=True)
     m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+    s1, s2 = statistics.median(starts[1]), statistics.median(starts[2])
+    after = [statistics.median(a - b for a, b in zip(walls[w], starts[w], strict=True)) for w in (1, 2)]
     print(
-        f"quick preset ({quick.n_systems} systems): 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
-        f"(medians of {args.repeats}); speed-up {m1 / m2:.2f}x"
+        f"quick preset ({quick.n_systems} systems) on a fresh LocalCluster: 1 worker {m1:.1f} s, "
+        f"2 workers {m2:.1f} s (medians of {args.repeats}); speed-up {m1 / m2:.2f}x"
+    )
+    print(
+        f"  of which starting the cluster (and creating the store): {s1:.1f} s and {s2:.1f} s; "
+        f"the rest {after[0]:.1f} s and {after[1]:.1f} s, speed-up {after[0] / after[1]:.2f}x"
     )
     print(
         f"quick preset, 1 worker: share of the run (after the LocalCluster is up) spent outside "
         f"the tasks' compute: {100 * statistics.median(overhead):.1f} %"
     )
+    cli_scaling(args.repeats)
     running_cluster(quick, args.repeats)
+
+
+def cli_scaling(repeats: int) -> None:
+    """``railbridge study run quick --workers 1|2`` end to end, as a user runs it (its own
+    interpreter, imports, LocalCluster, progress bar and exit); interleaved."""
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("railbridge")
+    exe = exe if exe.exists() else Path(shutil.which("railbridge") or "railbridge")
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(repeats):
+        for w in (1, 2):
+            d = Path(tempfile.mkdtemp())
+            try:
+                cmd = [str(exe), "study", "run", "quick", "--store", str(d / "q.zarr"), "--workers", str(w)]
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                walls[w].append(time.perf_counter() - t0)
+            finally:
+                shutil.rmtree(d, ignore_errors=True)
+    m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+    print(
+        f"railbridge study run quick (the command, end to end): 1 worker {m1:.1f} s, 2 workers "
+        f"{m2:.1f} s (medians of {repeats}); speed-up {m1 / m2:.2f}x"
+    )
 
 
 def running_cluster(spec, repeats: int) -> None:

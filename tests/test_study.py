@@ -84,6 +84,34 @@ def test_same_store_for_1_and_2_workers_and_task_sizes(tmp_path):
     assert s3["tasks"] == 0
 
 
+def test_tasks_go_out_only_to_free_threads(tmp_path):
+    """Dask would queue up to ceil(1.1 x threads) tasks on a worker, and a task queued on a
+    busy worker idled a free one until work stealing moved it (seen: 2 s of a 13 s run).
+    The run hands a task over only when a thread is free: never two on a one-thread worker."""
+    from dask.distributed import LocalCluster
+    from distributed.diagnostics.plugin import SchedulerPlugin
+
+    class MostProcessing(SchedulerPlugin):
+        def __init__(self, scheduler):
+            self.scheduler, self.most, self.started = scheduler, 0, 0
+
+        def transition(self, key, start, finish, *args, **kwargs):
+            if finish == "processing":
+                self.started += 1
+                worker = self.scheduler.tasks[key].processing_on
+                self.most = max(self.most, len(worker.processing))
+
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY_TOML)
+    spec = load_study(study)  # 6 bridges: 6 tasks, more than Dask's queueing threshold of 2 x 2
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        seen = MostProcessing(cluster.scheduler)
+        cluster.scheduler.add_plugin(seen)
+        stats = run_study(spec, tmp_path / "s.zarr", scheduler=cluster.scheduler_address, task_systems=1)
+    assert stats["failed"] == 0 and stats["tasks"] == seen.started == 6
+    assert seen.most == 1
+
+
 def test_a_system_run_here_is_its_store_region_bit_for_bit(tmp_path):
     """Dask's workers have one BLAS thread; this process is given two (``simulate`` then uses
     one, the statistics two). The region ``run_system`` returns here is the stored one."""

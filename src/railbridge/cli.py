@@ -1146,9 +1146,15 @@ def main() -> None:
     An unexpected error (a bug) prints one line naming a file with the traceback and
     exits with status 1; SIGTERM and Ctrl-C clean up and exit with 143 and 130.
     """
+    import atexit
+    import gc
     import signal
 
     signal.signal(signal.SIGTERM, _sigterm)
+    # At exit the interpreter's garbage collections walk every object of the ~1600 modules
+    # a run imports (0.3-0.5 s, measured); everything this program writes is closed by then,
+    # so they are skipped.
+    atexit.register(gc.freeze)
     try:
         code = app(standalone_mode=False)
     except (InputError, MissingExtraError) as exc:

@@ -10,6 +10,7 @@ then sets its ``done`` flag; the systems of a failed task that are not done are 
 
 from __future__ import annotations
 
+import collections
 import itertools
 import json
 import os
@@ -308,40 +309,53 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                         n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
                     )
                     client = Client(cluster)
+                    # Closing waited ~0.5 s for each worker's exit, in the interpreter's
+                    # garbage collections at shutdown (measured); these workers are the
+                    # study's own and have flushed everything by then.
+                    client.run(_skip_final_collection)
             finally:
                 if creating is not None:
                     creating.result()  # the store's own errors surface here
             stats["cluster_seconds"] = time.perf_counter() - t0
             spec_json = spec.to_json()
-            n_run = len(client.scheduler_info().get("workers", {})) or 1
-            # The last n_run tasks run last and alone at the end: let each use n_run threads.
-            futures = {
-                client.submit(
-                    _write_task,
-                    str(path),
-                    spec_json,
-                    [list(i) for i in g],
-                    n_run if k >= len(groups) - n_run else 1,
-                    pure=False,
-                    retries=2,
-                ): g
-                for k, g in enumerate(groups)
-            }
+            n_run = len(client.nthreads()) or 1
+            queue = collections.deque(enumerate(groups))
+            running: dict = {}
+            finished = as_completed()
+
+            def submit_free() -> None:
+                # Tasks go out only as threads free up, in the longest-first order: a task
+                # waiting on a busy worker (Dask queues up to ceil(1.1 x threads) per
+                # worker) would idle another until work stealing moved it. The count is
+                # read each time, so workers that join a running study are used.
+                free = sum(client.nthreads().values()) - len(running)
+                for _ in range(min(max(free, 1 if not running else 0), len(queue))):
+                    k, g = queue.popleft()
+                    # The last n_run tasks end the study, alone: let each use n_run threads.
+                    threads = n_run if k >= len(groups) - n_run else 1
+                    args = (str(path), spec_json, [list(i) for i in g], threads)
+                    fut = client.submit(_write_task, *args, pure=False, retries=2)
+                    running[fut] = g
+                    finished.add(fut)
+
+            submit_free()
             done = total - len(todo)
             failed: list[tuple[int, ...]] = []
-            for fut in as_completed(list(futures)):
+            for fut in finished:
+                group = running.pop(fut)
                 try:
                     done += len(fut.result())
                 except Exception as exc:  # noqa: BLE001 - record and go on with the others
                     # A task writes its systems one by one: those it finished stay done.
                     flags = open_store(path)["done"].values
-                    lost = [tuple(i) for i in futures[fut] if not flags[tuple(i)]]
-                    done += len(futures[fut]) - len(lost)
+                    lost = [tuple(i) for i in group if not flags[tuple(i)]]
+                    done += len(group) - len(lost)
                     failed += lost
                     _mark_failed(path, lost)
                     stats.setdefault("errors", []).append(f"{type(exc).__name__}: {exc}")
                 if progress is not None:
                     progress(done, total)
+                submit_free()
             stats["failed"] = len(failed)
         finally:
             if client is not None:
@@ -354,6 +368,14 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     stats["workers"] = (workers or os.cpu_count() or 1) if not scheduler else None
     _mark_complete(path)
     return stats
+
+
+def _skip_final_collection() -> None:
+    """Skip the interpreter's cyclic garbage collection at exit (in a study's own workers)."""
+    import atexit
+    import gc
+
+    atexit.register(gc.freeze)
 
 
 def _mark_failed(path: Path, indices) -> None:
