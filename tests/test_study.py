@@ -462,3 +462,24 @@ def test_shared_phases_in_files_and_old_stores(tmp_path):
     del old["shared_phases"]
     assert StudySpec.from_json(json.dumps(old)).shared_phases is False
     assert StudySpec.from_json(TINY.to_json()) == TINY
+
+
+def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
+    """What ``run_study`` runs in each worker of its own LocalCluster, here in a fresh
+    interpreter: other worker errors still print; Dask's close-race heartbeat error
+    (dask/distributed#7105) does not; the exit-time garbage collection is frozen."""
+    code = textwrap.dedent("""
+        import atexit, gc, logging
+        from railbridge.study.runner import _prepare_worker
+        # atexit runs the last registered first: this check runs after _prepare_worker's.
+        atexit.register(lambda: print("frozen at exit:", gc.get_freeze_count() > 0))
+        _prepare_worker()
+        log = logging.getLogger("distributed.worker")
+        log.error("Failed to communicate with scheduler during heartbeat.")
+        log.error("Compute Failed")
+        print("frozen before exit:", gc.get_freeze_count() > 0)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "Compute Failed" in out.stderr
+    assert "heartbeat" not in out.stderr
+    assert "frozen before exit: False" in out.stdout and "frozen at exit: True" in out.stdout

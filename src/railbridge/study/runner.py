@@ -13,6 +13,7 @@ from __future__ import annotations
 import collections
 import itertools
 import json
+import logging
 import os
 import time
 import warnings
@@ -309,10 +310,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                         n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
                     )
                     client = Client(cluster)
-                    # Closing waited ~0.5 s for each worker's exit, in the interpreter's
-                    # garbage collections at shutdown (measured); these workers are the
-                    # study's own and have flushed everything by then.
-                    client.run(_skip_final_collection)
+                    client.run(_prepare_worker)
             finally:
                 if creating is not None:
                     creating.result()  # the store's own errors surface here
@@ -370,12 +368,32 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     return stats
 
 
-def _skip_final_collection() -> None:
-    """Skip the interpreter's cyclic garbage collection at exit (in a study's own workers)."""
+class _HeartbeatAtCloseFilter(logging.Filter):
+    """Drops a worker's "Failed to communicate with scheduler during heartbeat" error.
+
+    When a LocalCluster closes, a worker's heartbeat can meet the connection the scheduler
+    has just closed (a race in Dask, dask/distributed#7105): a traceback printed after a
+    finished run (seen in 2 of 30 runs here). The study's own scheduler lives in the process
+    that runs the study, so a worker cannot lose it while that process runs.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Failed to communicate with scheduler during heartbeat")
+
+
+def _prepare_worker() -> None:
+    """Set up a worker of the LocalCluster a study starts (run in each worker).
+
+    Closing the cluster waited ~0.5 s for each worker's exit, in the interpreter's garbage
+    collections at shutdown (measured): these workers have flushed all they wrote by then,
+    so the collections are skipped (``gc.freeze`` at exit). And the heartbeat error of
+    Dask's close race is not printed (:class:`_HeartbeatAtCloseFilter`).
+    """
     import atexit
     import gc
 
     atexit.register(gc.freeze)
+    logging.getLogger("distributed.worker").addFilter(_HeartbeatAtCloseFilter())
 
 
 def _mark_failed(path: Path, indices) -> None:
