@@ -219,7 +219,7 @@ def test_run_with_time_histories(tmp_path):
 
 
 def test_the_command_skips_the_exit_time_garbage_collection():
-    """``main`` freezes the collector at exit (0.3-0.5 s saved on every command that ran a
+    """``main`` freezes the collector at exit (0.26-0.49 s saved on a command that ran a
     study or a simulation); the command's output is complete by then."""
     code = (
         "import atexit, gc, sys\n"

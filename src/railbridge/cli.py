@@ -1152,8 +1152,8 @@ def main() -> None:
 
     signal.signal(signal.SIGTERM, _sigterm)
     # At exit the interpreter's garbage collections walk every object of the ~1600 modules
-    # a run imports (0.3-0.5 s, measured); everything this program writes is closed by then,
-    # so they are skipped.
+    # a run imports (0.26 s after a run, 0.49 s after a study, measured); everything this
+    # program writes is closed by then, so they are skipped.
     atexit.register(gc.freeze)
     try:
         code = app(standalone_mode=False)
