@@ -86,7 +86,7 @@ def test_same_store_for_1_and_2_workers_and_task_sizes(tmp_path):
 
 def test_tasks_go_out_only_to_free_threads(tmp_path):
     """Dask would queue up to ceil(1.1 x threads) tasks on a worker, and a task queued on a
-    busy worker idled a free one until work stealing moved it (seen: 2 s of a 13 s run).
+    busy worker idled a free one until work stealing moved it (seen: 2.0 s of a 21.8 s run).
     The run hands a task over only when a thread is free: never two on a one-thread worker."""
     from dask.distributed import LocalCluster
     from distributed.diagnostics.plugin import SchedulerPlugin

@@ -326,6 +326,8 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                 # waiting on a busy worker (Dask queues up to ceil(1.1 x threads) per
                 # worker) would idle another until work stealing moved it. The count is
                 # read each time, so workers that join a running study are used.
+                # With nothing running, one task goes out even to a cluster with no
+                # workers yet (an external scheduler), so the loop below has one to wait on.
                 free = sum(client.nthreads().values()) - len(running)
                 for _ in range(min(max(free, 1 if not running else 0), len(queue))):
                     k, g = queue.popleft()
