@@ -92,6 +92,19 @@ def test_profiles_command(tmp_path):
     assert 1.2e-3 < std < 2.5e-3
 
 
+def test_profiles_make_their_folder_and_refuse_a_folder_as_the_file(tmp_path):
+    """Like every other output, a CSV in a folder not made yet makes it (it was an internal
+    error); a path that is a folder is a one-line error, not a traceback."""
+    f = tmp_path / "new" / "deeper" / "p.csv"
+    args = ["profiles", "--count", "2", "--length", "10", "-o"]
+    res = runner.invoke(app, [*args, str(f)])
+    assert res.exit_code == 0, res.output
+    assert np.genfromtxt(f, delimiter=",", names=True).dtype.names == ("x", "r0", "r1")
+    res = runner.invoke(app, [*args, str(tmp_path / "new")])
+    assert res.exit_code == 2 and "cannot write the profiles" in res.output
+    assert "internal error" not in res.output
+
+
 def test_trains_list():
     res = runner.invoke(app, ["trains"], terminal_width=200)
     assert res.exit_code == 0

@@ -253,7 +253,7 @@ def test_study_files_and_presets(tmp_path):
 
 def test_quick_preset_end_to_end_cli(tmp_path):
     runner = CliRunner()
-    store = tmp_path / "quick.zarr"
+    store = tmp_path / "results" / "quick.zarr"  # a folder not made yet is made
     res = runner.invoke(app, ["study", "run", "quick", "--store", str(store), "--workers", "2"])
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["study", "status", str(store)])

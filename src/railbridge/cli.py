@@ -658,7 +658,11 @@ def profiles(
     x = np.arange(0.0, length + step / 2, step)
     r = prof.evaluate(x)
     header = "x," + ",".join(f"r{k}" for k in range(count))
-    np.savetxt(output, np.column_stack([x, r]), delimiter=",", header=header, comments="", fmt="%.9g")
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)  # as every other output
+        np.savetxt(output, np.column_stack([x, r]), delimiter=",", header=header, comments="", fmt="%.9g")
+    except OSError as exc:  # a folder of that name, no permission, a full disk
+        _fail(f"{output}: cannot write the profiles ({exc.strerror or exc})")
     std = r.std(axis=0) * 1e3
     console.print(
         f"wrote {count} profiles over {length:g} m to {output} (std {std.mean():.3f} mm on average)"

@@ -225,7 +225,8 @@ def run_study(
     ----------
     spec : StudySpec
     path : str or Path
-        The Zarr store. An existing store must hold the same study definition.
+        The Zarr store. An existing store must hold the same study definition; missing
+        parent folders are made.
     workers : int, optional
         LocalCluster worker processes (default: all cores), one thread each.
     scheduler : str, optional
@@ -255,6 +256,9 @@ def run_study(
     if workers is not None:
         workers = _count(workers, "workers", 1)
     path = Path(path)
+    # As every other output: a store in a folder not made yet makes it (the lock file
+    # beside the store needs it first).
+    path.parent.mkdir(parents=True, exist_ok=True)
     with held_lock(path):
         return _run_locked(spec, path, workers, scheduler, task_systems, progress)
 
