@@ -243,3 +243,31 @@ def test_the_command_skips_the_exit_time_garbage_collection():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "study" in out.stdout and "frozen at exit: True" in out.stdout
+
+
+def test_commands_that_do_not_simulate_start_without_numba_scipy_stats_or_dask(tmp_path):
+    """The kernel (numba), the statistics (scipy.stats) and Dask are imported where they are
+    used: ``--help``, ``check`` and a study's bookkeeping (``status``, ``verify``) started in
+    0.4-1.0 s instead of 1.0-2.4 s (benchmarks/bench_startup.py). The package's names are
+    the same (``rb.simulate`` is still the function)."""
+    from railbridge.study import create_store, preset
+
+    store = tmp_path / "q.zarr"
+    create_store(preset("quick"), store)
+    heavy = ("numba", "scipy.stats", "dask.array", "distributed")
+    code = (
+        "import sys\n"
+        "from railbridge.cli import main\n"
+        "sys.argv = ['railbridge', *sys.argv[1:]]\n"
+        "try:\n"
+        "    main()\n"
+        "finally:\n"
+        f"    print('heavy:', [m for m in {heavy!r} if m in sys.modules])\n"
+    )
+    for args in (["--help"], ["study", "status", str(store)], ["study", "verify", str(store)]):
+        out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert "heavy: []" in out.stdout, (args, out.stdout[-300:])
+    code = "import railbridge as rb, railbridge.simulate; print(callable(rb.simulate))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "True", out.stderr

@@ -147,9 +147,9 @@ def test_not_estimable_is_data_but_other_negatives_are_not(store):
 
 
 def test_run_system_stores_nan_sample_sizes_as_not_estimable(monkeypatch):
-    from railbridge.study import runner  # where run_system looks up analyse
+    from railbridge import statistics  # run_system imports analyse from there when it runs
 
-    real = runner.analyse
+    real = statistics.analyse
 
     def nan_fit(*args, **kwargs):
         out = real(*args, **kwargs)
@@ -157,7 +157,7 @@ def test_run_system_stores_nan_sample_sizes_as_not_estimable(monkeypatch):
             out[name] = out[name].astype(float) * np.nan
         return out
 
-    monkeypatch.setattr(runner, "analyse", nan_fit)
+    monkeypatch.setattr(statistics, "analyse", nan_fit)
     res = study.run_system(SPEC, study.systems(SPEC)[0])
     for name in study._REQ_VARS:
         assert res[name].dtype == np.int64 and (res[name].values == NOT_ESTIMABLE).all()

@@ -19,7 +19,9 @@ __all__ = [
     "DEFAULTS",
     "DEFAULT_INTEGRATOR",
     "INTEGRATORS",
+    "MIN_BOOTSTRAP_PROFILES",
     "MODELS",
+    "SLOPE_LIMITS",
     "Integrator",
     "Model",
 ]
@@ -33,6 +35,13 @@ Integrator = Literal["newmark", "exact-modal"]
 INTEGRATORS: tuple[Integrator, ...] = get_args(Integrator)
 #: The default: as accurate at a third of Newmark's steps (docs/model.md, eq. M18).
 DEFAULT_INTEGRATOR: Integrator = "exact-modal"
+#: The paper's relative-slope criteria of the bootstrap study (§3.2), as fractions.
+SLOPE_LIMITS = (0.005, 0.01, 0.025, 0.05)
+#: Fewest profiles N0 for the convergence fit: with fewer, sigma_f = a Nl^b + c is fitted
+#: to a handful of resample sizes (2, 4, ... N0) and its exponent b is not determined.
+#: (Here and not in :mod:`railbridge.statistics`, which exports both, so that a study's
+#: definition and store can be read without importing scipy.)
+MIN_BOOTSTRAP_PROFILES = 20
 
 
 @dataclass(frozen=True)

@@ -14,13 +14,11 @@ import os
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import xarray as xr
 from threadpoolctl import threadpool_limits
 
-from . import kernel
 from .bridge import Bridge
 from .errors import InputError
 from .eurocode import resolved_frequency_limit
@@ -37,6 +35,13 @@ from .system import (
     wheel_input,
 )
 from .trains import Train
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+# The kernel (numba) and xarray are imported where they are used, not here: this module is
+# imported with the package, so by every command, and most (``--help``, ``check``, the study
+# planning and bookkeeping) never integrate.
 
 __all__ = [
     "simulate",
@@ -165,6 +170,8 @@ def simulate(
     x_min, x_max = track_range(bridge, run_train, approach, float(vs.max() * dts.max()))
     h = _grid_step(run_profiles)
     plans = integration_batches(run_profiles, batch, backend)
+    from . import kernel
+
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
 
     def one(k: int) -> list[PeakResult]:
@@ -472,6 +479,8 @@ def _gather_superposed(results: list[PeakResult], plans: list[Batch], n_prof: in
 
 
 def _to_dataset(bridge, speeds, dts, x_pts, results, n_prof, model, profiles) -> xr.Dataset:
+    import xarray as xr
+
     def gather(key):
         return np.stack([np.concatenate([getattr(r, key) for r in res]) for res in results])
 
@@ -563,6 +572,10 @@ def time_history(
     )
     state0 = initial_state(sys, run_profiles, ex)
     x = np.linspace(0, bridge.span, 5)[1:-1] if points is None else np.asarray(points, float)
+    import xarray as xr
+
+    from . import kernel
+
     integrate = kernel.integrate if backend == "numba" else integrate_numpy
     # The kernel's own peak search needs points symmetric about midspan; the
     # histories at the requested points come from the modal coordinates.

@@ -27,6 +27,8 @@ import scipy.optimize
 import scipy.stats
 import xarray as xr
 
+from .options import MIN_BOOTSTRAP_PROFILES, SLOPE_LIMITS
+
 __all__ = [
     "analyse",
     "response_statistics",
@@ -52,12 +54,7 @@ __all__ = [
     "REQUIRED_PROFILES_DEFINITION",
 ]
 
-#: The paper's relative-slope criteria.
-SLOPE_LIMITS = (0.005, 0.01, 0.025, 0.05)
 QUANTITIES = (("deflection", "m"), ("acceleration", "m/s^2"))
-#: Fewest profiles N0 for the convergence fit: with fewer, sigma_f = a Nl^b + c is fitted
-#: to a handful of resample sizes (2, 4, ... N0) and its exponent b is not determined.
-MIN_BOOTSTRAP_PROFILES = 20
 #: How the one "required profiles" number of a run is defined (terminal, summary.json,
 #: the results store and ``railbridge bootstrap`` all report this one).
 REQUIRED_PROFILES_DEFINITION = (

@@ -31,7 +31,6 @@ import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 __all__ = [
     "AXLE_TOLERANCE",
@@ -412,6 +411,8 @@ def natural_frequencies(vehicle: Vehicle) -> list[tuple[str, float, float]]:
     n = mats.n_internal
     if n == 0:
         return []
+    import scipy.linalg  # here, not with the package: most commands never need it
+
     w2, modes = scipy.linalg.eigh(mats.k00, mats.m00)  # mass-normalised modes
     out = []
     for j in range(n):

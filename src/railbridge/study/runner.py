@@ -26,7 +26,6 @@ import xarray as xr
 
 from ..errors import require
 from ..simulate import simulate
-from ..statistics import analyse
 from ..trains import get_train
 from .locks import held_lock
 from .spec import StudySpec, System, _count, bridge_profiles, systems
@@ -100,6 +99,10 @@ def simulate_bridge(spec: StudySpec, system: System, speeds: Sequence[float], wo
 
 def _region(spec: StudySpec, ds: xr.Dataset) -> xr.Dataset:
     """One quality's simulated peaks reduced to the store's variables."""
+    # Imported by the worker that needs it: the process that only runs the study (or reads
+    # its status) does not import scipy.
+    from ..statistics import analyse
+
     ds = ds.assign_coords(profile=np.arange(ds.sizes["profile"]))
     stats = analyse(ds, pf=spec.pf, resamples=spec.resamples, seed=spec.seed)
     out = {}

@@ -17,8 +17,7 @@ from ..bridge import Bridge
 from ..errors import InputError
 from ..eurocode import additional_damping, damping_lower_limit, frequency_lower, frequency_upper
 from ..irregularity import HarmonicProfiles, german_spectrum, harmonic_profiles, stack_profiles
-from ..options import DEFAULTS
-from ..statistics import MIN_BOOTSTRAP_PROFILES
+from ..options import DEFAULTS, MIN_BOOTSTRAP_PROFILES
 
 __all__ = [
     "CASE_STUDY_MASS",

@@ -19,7 +19,7 @@ import xarray as xr
 
 from .. import __version__
 from ..errors import require
-from ..statistics import SLOPE_LIMITS
+from ..options import SLOPE_LIMITS
 from .spec import StudySpec, systems
 
 __all__ = [
@@ -182,9 +182,12 @@ def open_store(path: str | Path) -> xr.Dataset:
     """The store as a lazy Dataset, without checks (see :func:`check_store`).
 
     Fill values are not masked, so integer variables keep their dtype and a missing
-    chunk of one reads as ``INT_FILL``; floats read NaN either way.
+    chunk of one reads as ``INT_FILL``; floats read NaN either way. The variables are
+    read from disk when used, not as Dask arrays: the package reads them whole or one
+    region at a time, and opening a store with Dask cost ``study status`` 1.1 s of
+    importing Dask (measured). For Dask arrays, ``xr.open_zarr(path)``.
     """
-    return xr.open_zarr(path, consolidated=False, mask_and_scale=False)
+    return xr.open_zarr(path, consolidated=False, mask_and_scale=False, chunks=None)
 
 
 def _why(exc: BaseException) -> str:
