@@ -240,6 +240,12 @@ def test_overwrite_replaces_only_an_earlier_assessment(tmp_path, report):
     again = run_cli("assess", "b.toml", "-o", "out", cwd=tmp_path)
     assert again.returncode == 2 and "--overwrite" in again.stderr
     assert run_cli("assess", "b.toml", "-o", "out", "--overwrite", cwd=tmp_path).returncode == 0
+    # From inside the report: refused before anything is deleted (it used to delete the
+    # report, then fail to swap the working folder).
+    before = sorted(p.name for p in (tmp_path / "out").iterdir())
+    inside = run_cli("assess", "../b.toml", "-o", ".", "--overwrite", cwd=tmp_path / "out")
+    assert inside.returncode == 2 and "is the working folder or holds it" in inside.stderr, inside.stderr
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == before
 
 
 def test_a_train_named_twice_is_analysed_once():

@@ -188,6 +188,24 @@ def test_bootstrap_and_fit_commands(small_run):
     assert (out / "fit_histograms_acceleration.png").is_file()
     res = runner.invoke(app, ["bootstrap", str(out / "nowhere")])
     assert res.exit_code == 2
+    # A file given as the folder: one line, not the internal error of mkdir's FileExistsError.
+    for command in ("bootstrap", "fit"):
+        res = runner.invoke(app, [command, str(out), "-o", str(out / "summary.json")])
+        assert res.exit_code == 2 and "is a file, not a folder" in res.output, res.output
+
+
+def test_the_working_folder_is_refused_as_the_output_folder(tmp_path, monkeypatch):
+    """``-o .`` (or a folder holding the working folder) cannot be swapped out as a whole:
+    it is refused before any computing (it was an internal error from the lock's path)."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    here = tmp_path / "empty" / "deeper"
+    here.mkdir(parents=True)
+    monkeypatch.chdir(here)
+    for out in (".", "..", str(here)):
+        res = runner.invoke(app, ["run", str(cfg), "-o", out])
+        assert res.exit_code == 2 and "is the working folder or holds it" in res.output, res.output
+    assert not any(tmp_path.glob("**/.railbridge-*")) and not any(here.iterdir())
 
 
 def test_adaptive_profiles(tmp_path):

@@ -6,6 +6,8 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -400,7 +402,7 @@ def test_vehicle_faster_than_any_railway_vehicle_is_refused(tmp_path, kind, chan
 )
 def test_exact_zero_stays_allowed(tmp_path, kind, key):
     # 0 means "none" (undamped benchmark, massless wheel, unloaded axle, axle at the front).
-    value = [0.0, 0.0] if key == "loads" else 0.0
+    value = [0.0, 1e5] if key == "loads" else 0.0
     change = {key: value}
     if key == "front_overhang":
         change["length"] = 26.5
@@ -429,3 +431,17 @@ def test_spec_sorts_only_for_the_size_count():
     spec = MovingForceSpec.model_validate({**MOVING_FORCE, "axles": [18.0, 2.0]})
     assert spec.axles == [18.0, 2.0] and spec.n_axles == 2
     assert spec.build().axles == (2.0, 18.0)
+
+
+def test_a_train_with_no_load_at_all_is_refused_where_check_sees_it(tmp_path):
+    """Every axle load 0: every peak is 0 and every amplification 0 / 0. ``check`` accepted
+    it and ``run`` then failed after writing (an internal error in its summary)."""
+    train = write_train(tmp_path, {**VEHICLES["moving-force"], "loads": [0.0, 0.0]})
+    with pytest.raises(InputError, match=r"t.toml: vehicles: every axle load is 0: the train puts no load"):
+        load_train(train)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[train]\nfile = "{train.name}"\n[analysis]\nspeeds = [60]\nprofiles = 2\n')
+    res = subprocess.run(
+        [sys.executable, "-m", "railbridge.cli", "check", str(cfg)], capture_output=True, text=True
+    )
+    assert res.returncode == 2 and "every axle load is 0" in res.stderr and "(got" not in res.stderr

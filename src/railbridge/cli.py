@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 from . import __version__
 from .errors import InputError, MissingExtraError, NumericalError
@@ -41,7 +42,9 @@ study_app = typer.Typer(
     rich_markup_mode=None,
 )
 app.add_typer(study_app, name="study")
-console = Console(soft_wrap=True)
+# No markup on standard output: what it prints holds units in brackets ("deflection [mm]"),
+# paths and train names, which rich would read as markup tags (and drop, or fail on "[/]").
+console = Console(soft_wrap=True, markup=False)
 err_console = Console(stderr=True)
 
 
@@ -372,6 +375,17 @@ def _print_summary(ds, info: dict | None = None) -> None:
             )
 
 
+def _output_folder(out: Path) -> Path:
+    """Make the folder a command writes its files into (and its parents), or fail in one line."""
+    if out.exists() and not out.is_dir():
+        _fail(f"-o {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # no permission, a file among the parents
+        _fail(f"-o {out}: cannot make the folder ({exc.strerror or exc})")
+    return out
+
+
 def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str):
     """Stored run results and the folder for what a study of them writes.
 
@@ -381,9 +395,7 @@ def _open_results(path: Path, outdir: Path | None, min_profiles: int, study: str
     ds = _read_results(path)
     if ds.sizes["profile"] < min_profiles:
         _fail(f"{path}: {study} needs at least {min_profiles} profiles, found {ds.sizes['profile']}")
-    out = outdir or (path if path.suffix != ".zarr" else path.parent)
-    out.mkdir(parents=True, exist_ok=True)
-    return ds, out
+    return ds, _output_folder(outdir or (path if path.suffix != ".zarr" else path.parent))
 
 
 def _read_results(path: Path):
@@ -523,11 +535,13 @@ def assess(
     from .assess import ASSESS_KEYS
     from .assess import assess as run_assessment
     from .config import assessment_arguments, load_assessment
+    from .outputs import _replace, check_not_working_folder
     from .report import write_assessment
 
     try:
         cfg = load_assessment(bridge_file)
         kwargs = assessment_arguments(cfg)
+        check_not_working_folder(outdir)
         if outdir.exists() and not overwrite:
             raise InputError(f"-o {outdir}: exists; use --overwrite to replace it")
         if outdir.exists() and not (outdir.is_dir() and (outdir / ASSESS_MARKER).is_file()):
@@ -546,9 +560,7 @@ def assess(
     try:
         write_assessment(result, tmp, command, bridge_file.read_text(encoding="utf-8"))
         (tmp / ASSESS_MARKER).write_text(json.dumps({"railbridge": __version__, "command": command}))
-        if outdir.exists():
-            shutil.rmtree(outdir)
-        tmp.rename(outdir)
+        _replace(tmp, outdir)  # the old report goes only once the new one is in place
     except OSError as exc:
         _fail(f"-o {outdir}: cannot write the report ({exc.strerror or exc})")
     finally:
@@ -702,7 +714,7 @@ def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or
         train = load_train(name) if name.endswith(".toml") else get_train(name)
     except InputError as exc:
         _fail(str(exc))
-    console.print(f"[bold]{train.name}[/]: {train.description}")
+    console.print(Text.assemble((train.name, "bold"), f": {train.description}"))
     console.print(
         f"length {train.length:.2f} m, {train.axle_positions.size} axles, "
         f"total static load {train.axle_loads.sum() / 1e3:.1f} kN"
@@ -775,7 +787,7 @@ def study_plan(
             else ""
         )
     )
-    console.print(f"[bold]projected wall time: {format_seconds(p['projected_seconds'])}[/]")
+    console.print(f"projected wall time: {format_seconds(p['projected_seconds'])}", style="bold")
 
 
 @study_app.command("run")
@@ -907,7 +919,7 @@ def study_figures_cmd(
     from .study_figures import study_figures
 
     ds = _open_done_store(store)
-    out = outdir or store.with_name(store.name.removesuffix(".zarr") + "_figures")
+    out = _output_folder(outdir or store.with_name(store.name.removesuffix(".zarr") + "_figures"))
     written = study_figures(ds, out)
     console.print(f"wrote {len(written)} files to {out}")
 
@@ -1021,8 +1033,7 @@ def study_summary_cmd(
     from .study.summary import fit_rates, study_summary, system_table
 
     ds = _open_done_store(store)
-    out = outdir or store.with_name(store.name.removesuffix(".zarr") + "_summary")
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(outdir or store.with_name(store.name.removesuffix(".zarr") + "_summary"))
     fit_ds = None
     if fits and "peak_deflection" in ds:
         import xarray as xr
@@ -1113,7 +1124,7 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
         except InputError as exc:
             _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
     for note in _warn_lines(caught):
-        console.print(f"warning: {escape(note)}", highlight=False)
+        console.print(f"warning: {note}", highlight=False)
     console.print(f"{config or 'default configuration'}: ok (estimated {_estimate_text(cost)})")
 
 

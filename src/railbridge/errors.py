@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import get_args
+from typing import Any, get_args
 
 from pydantic import BaseModel
 
@@ -131,6 +131,11 @@ def _suggest(key: str, choices: Iterable[str]) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
+def _is_table(value: Any) -> bool:
+    """A TOML table or array of tables: too long to repeat in a one-line error."""
+    return isinstance(value, dict) or (isinstance(value, list) and any(isinstance(v, dict) for v in value))
+
+
 def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: type | None = None) -> str:
     """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
@@ -155,7 +160,7 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: 
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)
-    elif err["type"] != "missing" and "input" in err and not isinstance(err["input"], dict):
+    elif err["type"] != "missing" and "input" in err and not _is_table(err["input"]):
         msg = f"{msg} (got {err['input']!r})"
     unit = unit_of(model, tuple(err["loc"]))
     if unit and err["type"] != "extra_forbidden" and not msg.endswith(f"[{unit}]"):

@@ -46,6 +46,22 @@ MARKER = ".railbridge-run.json"
 _SCRATCH_PREFIX = ".railbridge-"
 
 
+def check_not_working_folder(outdir: Path) -> None:
+    """Refuse ``-o .`` and any folder that holds the working folder (InputError).
+
+    An output folder is written beside it and swapped in whole (and ``--overwrite`` moves the
+    old one away): the working folder itself cannot be swapped out from under the shell.
+    """
+    here = Path.cwd().resolve()
+    there = outdir.resolve()
+    if there == here or there in here.parents:
+        raise InputError(
+            "is the working folder or holds it; an output folder is written as a whole, so name "
+            "a folder of its own (e.g. -o out)",
+            f"-o {outdir}",
+        )
+
+
 def check_outdir(outdir: Path, overwrite: bool) -> None:
     """Refuse an output folder that cannot be written, before any computing.
 
@@ -56,6 +72,7 @@ def check_outdir(outdir: Path, overwrite: bool) -> None:
     """
     if outdir.exists() and not outdir.is_dir():
         raise InputError("is a file, not a folder", f"-o {outdir}")
+    check_not_working_folder(outdir)
     parent = outdir.resolve().parent
     while not parent.exists():
         parent = parent.parent

@@ -45,6 +45,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    field_validator,
     model_validator,
 )
 from pydantic.fields import FieldInfo
@@ -319,6 +320,18 @@ class TrainSpec(BaseModel):
     name: str
     description: str = ""
     vehicles: list[VehicleSpec] = Field(min_length=1, max_length=MAX_VEHICLES)
+
+    @field_validator("vehicles")
+    @classmethod
+    def _some_load(cls, vehicles: list) -> list:
+        # A train of unloaded moving forces moves nothing: every peak is 0 and every
+        # amplification 0 / 0, so it is refused here, where ``check`` sees it.
+        if all(isinstance(v, MovingForceSpec) and not any(v.loads) for v in vehicles):
+            raise _spec_error(
+                "every axle load is 0: the train puts no load on the bridge (give at least "
+                "one moving-force axle a load > 0)"
+            )
+        return vehicles
 
 
 def _how_many(n: int) -> str:
