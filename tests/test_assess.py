@@ -174,6 +174,16 @@ def test_a_bridge_outside_the_frequency_band_is_analysed_with_the_verdict_saying
     assert np.isfinite(a.summary["governing"]["peak_acceleration"])
 
 
+def test_the_ends_of_the_analysed_frequency_range_are_analysed():
+    """n0 = 200 Hz, the configuration's upper bound, came back from EI as 200.00000000000006
+    Hz and was refused as "outside the 0.1-200 Hz that an assessment analyses"."""
+    from railbridge.assess import FREQUENCY_RANGE, _cases
+
+    for f in FREQUENCY_RANGE:
+        (case,) = _cases(Bridge(20.0, 5e5, f, 0.01), None, None, False, [])
+        assert case.bridge.frequency == pytest.approx(f, rel=1e-12)
+
+
 def test_lower_and_upper_mass_keep_the_stiffness():
     bridge = Bridge(25.0, 25 * 20e3, 5.0, 0.01, 3)
     a = assess(

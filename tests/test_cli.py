@@ -108,6 +108,7 @@ def test_profiles_make_their_folder_and_refuse_a_folder_as_the_file(tmp_path):
 def test_trains_list():
     res = runner.invoke(app, ["trains"], terminal_width=200)
     assert res.exit_code == 0
+    assert "length [m]" in res.output and "mass [t]" in res.output
     assert "railjet" in res.output and "hslm-a10" in res.output
 
 
@@ -170,6 +171,8 @@ def test_run_writes_statistics_outputs(small_run):
     ds = xr.open_zarr(out / "results.zarr")
     assert "chi_sls_acceleration" in ds and "mean_amplification_acceleration" in ds
     assert "amplification factors" in text
+    # Units in brackets are printed, not read as rich markup tags (and dropped).
+    assert "deflection [mm]" in text and "acceleration [m/s²]" in text and "at speed [m/s]" in text
     for f in ("amplification.png", "profiles.png", "spectra.pdf"):
         assert (out / f).is_file()
 

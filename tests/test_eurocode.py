@@ -118,3 +118,28 @@ def test_resonance_speeds_and_real_train_factor():
     # 0.56 e^-4 + 0.50 (100/80 - 1) e^-1 = 0.010257 + 0.045985 = 0.056242.
     assert float(irregularity_factor(20.0, 5.0, 50.0)) == pytest.approx(0.056242, rel=1e-4)
     assert real_train_enhancement(0.3, 20.0, 5.0, 50.0) == pytest.approx(1.3 + 0.028121, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--span", "1", "--frequency", "1e-9", "--speed", "0"],
+        ["--span", "500", "--frequency", "200", "--speed", "250"],
+    ],
+)
+def test_eurocode_cli_json_is_strict_at_the_ends_of_its_ranges(args):
+    res = CliRunner().invoke(app, ["eurocode", *args, "--json"])
+    assert res.exit_code == 0, res.output
+    json.loads(res.output, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+
+
+@pytest.mark.parametrize(
+    "args", [["--span", "inf"], ["--span", "1e200"], ["--span", "0.5"], ["--frequency", "nan"]]
+)
+def test_eurocode_cli_refuses_what_it_cannot_compute(args):
+    """Beyond the run configuration's ranges the formulas gave NaN or Infinity (invalid JSON)
+    or overflowed (an internal error)."""
+    base = {"--span": "30", "--frequency": "3"}
+    base[args[0]] = args[1]
+    res = CliRunner().invoke(app, ["eurocode", *[x for kv in base.items() for x in kv], "--json"])
+    assert res.exit_code == 2 and "Invalid value" in res.output, res.output

@@ -483,3 +483,34 @@ def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
     assert "Compute Failed" in out.stderr
     assert "heartbeat" not in out.stderr
     assert "frozen before exit: False" in out.stdout and "frozen at exit: True" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "grid",
+    [
+        "mass_per_length_min = [-1e5, 0]",
+        "mass_per_length_max = [-1e5, 0]",
+        "masses = 3\nmass_per_length_min = [-1e5, 0]",
+    ],
+)
+def test_a_grid_with_a_bridge_mass_not_above_zero_is_refused_when_defined(tmp_path, grid):
+    """With one mass per span the grid's mass is the mid-range one, which a negative bound can
+    make negative too: ``study plan`` failed with an internal error in the bridge model."""
+    study = tmp_path / "s.toml"
+    study.write_text(f'preset = "quick"\n[grid]\n{grid}\n')
+    with pytest.raises(
+        ValueError, match=r"grid.mass_per_length_min / _max .* every mass of the grid must be positive"
+    ):
+        load_study(study)
+
+
+def test_a_changed_preset_does_not_keep_the_presets_description(tmp_path):
+    """The description counts the grid ("... = 12 systems x 40 profiles"); a study file that
+    changes the grid of a preset gets one naming what it changed, or its own."""
+    study = tmp_path / "s.toml"
+    study.write_text('preset = "quick"\nname = "tiny"\n[grid]\nspans = [20.0]\n[analysis]\nprofiles = 20\n')
+    assert load_study(study).description == "the quick preset with spans, profiles changed"
+    study.write_text('preset = "quick"\nname = "same"\n')
+    assert load_study(study).description == load_study("quick").description
+    study.write_text('preset = "quick"\ndescription = "mine"\n[grid]\nspans = [20.0]\n')
+    assert load_study(study).description == "mine"

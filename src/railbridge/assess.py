@@ -160,7 +160,9 @@ def _cases(
     for label, m in masses:
         b = Bridge.from_stiffness(bridge.span, float(m), ei, bridge.damping, bridge.modes)
         lo_f, hi_f = FREQUENCY_RANGE
-        if not lo_f <= b.frequency <= hi_f:
+        # Relative slack for the round trip frequency -> EI -> frequency (200 Hz came back
+        # as 200.00000000000003 and was refused as outside 0.1-200 Hz).
+        if not lo_f * (1 - 1e-12) <= b.frequency <= hi_f * (1 + 1e-12):
             # A bending stiffness or a mass bound far off gives a frequency no bridge has; its
             # sweep would need more samples than the machine holds.
             key = {"nominal": "frequency", "lower mass": "lower_mass", "upper mass": "upper_mass"}[label]

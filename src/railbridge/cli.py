@@ -597,9 +597,15 @@ def assess(
 
 @app.command()
 def eurocode(
-    span: Annotated[float, typer.Option(help="Span L [m].", min=1e-9)],
-    frequency: Annotated[float, typer.Option(help="First bending frequency n0 [Hz].", min=1e-9)],
-    speed: Annotated[float, typer.Option(help="Train speed [m/s] (alpha = min(v/22, 1)).", min=0.0)] = 22.0,
+    # The bounds of a run configuration's span, frequency and speed (railbridge.config): beyond
+    # them the formulas overflowed or gave NaN, which --json printed as invalid JSON.
+    span: Annotated[float, typer.Option(help="Span L [m], 1-500.", min=1.0, max=500.0)],
+    frequency: Annotated[
+        float, typer.Option(help="First bending frequency n0 [Hz], up to 200.", min=1e-9, max=200.0)
+    ],
+    speed: Annotated[
+        float, typer.Option(help="Train speed [m/s] (alpha = min(v/22, 1)), up to 250.", min=0.0, max=250.0)
+    ] = 22.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """EN 1991-2 quantities: frequency band, Table 6.6 damping, phi and chi_EC."""
@@ -607,7 +613,7 @@ def eurocode(
 
     ec = eurocode_check(span, frequency, speed)
     if as_json:
-        typer.echo(json.dumps(ec.to_dict(), indent=2))
+        typer.echo(json.dumps(ec.to_dict(), indent=2, allow_nan=False))
         return
     table = Table(title=f"EN 1991-2 for L = {span:g} m, n0 = {frequency:g} Hz, v = {speed:g} m/s")
     table.add_column("quantity")

@@ -576,10 +576,11 @@ class StudyConfig(_Strict):
             if key not in ("task_systems", "store_peaks"):
                 raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
             upd[key] = val
-        spec = dataclasses.replace(base, **upd)
-        if spec.n_masses > 1 and spec.mass_min[0] + spec.mass_min[1] * min(spec.spans) <= 0:
-            raise InputError("grid.mass_per_length_min: gives a non-positive mass [kg/m]")
-        return spec
+        changed = [k for k in upd if k not in ("name", "description") and getattr(base, k) != upd[k]]
+        if self.preset and changed and not self.description:
+            # The preset's own description counts its grid, which is no longer this one's.
+            upd["description"] = f"the {self.preset} preset with {', '.join(changed)} changed"
+        return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
 
 
 _STUDY_KEYS = model_keys(

@@ -132,6 +132,13 @@ class StudySpec:
             " for the bootstrap convergence fit of the required sample sizes",
         )
         _count(self.task_systems, "task_systems", 1, " (systems per Dask task)")
+        for span in self.spans:
+            masses = mass_values(self, span)
+            if not (np.isfinite(masses).all() and (masses > 0).all()):
+                raise InputError(
+                    f"grid.mass_per_length_min / _max (mass_min, mass_max): give a bridge mass of "
+                    f"{masses.min():.4g} kg at L = {span:g} m; every mass of the grid must be positive"
+                )
 
     @property
     def shape(self) -> tuple[int, ...]:
