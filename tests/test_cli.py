@@ -292,3 +292,26 @@ def test_commands_that_do_not_simulate_start_without_numba_scipy_stats_or_dask(t
     code = "import railbridge as rb, railbridge.simulate; print(callable(rb.simulate))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "True", out.stderr
+
+
+def test_an_output_folder_gets_the_permissions_of_a_folder_the_user_makes(tmp_path):
+    """Written in a private scratch folder (mkdtemp: 0700) and swapped in: it kept 0700, so
+    colleagues on a shared machine could not read the results. A new folder now gets the
+    umask's mode; an existing (empty) folder keeps its own."""
+    import os
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    mine.chmod(0o750)
+    old = os.umask(0o022)
+    try:
+        for out in (tmp_path / "new", mine):
+            res = runner.invoke(app, ["run", str(cfg), "-o", str(out)])
+            assert res.exit_code == 0, res.output
+    finally:
+        os.umask(old)
+    assert (tmp_path / "new").stat().st_mode & 0o777 == 0o755
+    assert mine.stat().st_mode & 0o777 == 0o750
+    assert not list((tmp_path / "new").glob(".mode-probe"))

@@ -109,8 +109,25 @@ def run_id_of(ds: xr.Dataset) -> str | None:
     return str(value) if value is not None else None
 
 
+def _folder_mode(outdir: Path, scratch: Path) -> int:
+    """The permissions ``outdir`` has, or that a folder made there now would get (the umask).
+
+    A scratch folder from ``mkdtemp`` is private (0700); the output folder swapped in for it
+    should be readable as any folder the user makes (colleagues on a shared machine).
+    """
+    if outdir.is_dir():
+        return outdir.stat().st_mode & 0o7777
+    probe = scratch / ".mode-probe"
+    probe.mkdir()  # mode 0777 less the umask, read without changing the process's umask
+    try:
+        return probe.stat().st_mode & 0o7777
+    finally:
+        probe.rmdir()
+
+
 def _replace(tmp: Path, outdir: Path) -> None:
     """Swap the finished scratch folder in for ``outdir`` (two renames, old one last out)."""
+    tmp.chmod(_folder_mode(outdir, tmp))
     old = None
     if outdir.exists():
         old = Path(tempfile.mkdtemp(prefix=_SCRATCH_PREFIX + "old-", dir=outdir.parent))
