@@ -467,10 +467,12 @@ def test_shared_phases_in_files_and_old_stores(tmp_path):
 def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
     """What ``run_study`` runs in each worker of its own LocalCluster, here in a fresh
     interpreter: other worker errors still print; Dask's close-race heartbeat error
-    (dask/distributed#7105) does not; the exit-time garbage collection is frozen."""
+    (dask/distributed#7105) does not; the exit-time garbage collection is frozen; the
+    modules a task imports where it uses them are loaded before the first task."""
     code = textwrap.dedent("""
-        import atexit, gc, logging
+        import atexit, gc, logging, sys
         from railbridge.study.runner import _prepare_worker
+        print("before:", "numba" in sys.modules, "scipy.stats" in sys.modules)
         # atexit runs the last registered first: this check runs after _prepare_worker's.
         atexit.register(lambda: print("frozen at exit:", gc.get_freeze_count() > 0))
         _prepare_worker()
@@ -478,11 +480,13 @@ def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
         log.error("Failed to communicate with scheduler during heartbeat.")
         log.error("Compute Failed")
         print("frozen before exit:", gc.get_freeze_count() > 0)
+        print("after:", "numba" in sys.modules, "scipy.stats" in sys.modules)
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "Compute Failed" in out.stderr
     assert "heartbeat" not in out.stderr
     assert "frozen before exit: False" in out.stdout and "frozen at exit: True" in out.stdout
+    assert "before: False False" in out.stdout and "after: True True" in out.stdout
 
 
 @pytest.mark.parametrize(

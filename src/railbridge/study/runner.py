@@ -395,14 +395,20 @@ def _prepare_worker() -> None:
 
     Closing the cluster waited ~0.5 s for each worker's exit, in the interpreter's garbage
     collections at shutdown (measured): these workers have flushed all they wrote by then,
-    so the collections are skipped (``gc.freeze`` at exit). And the heartbeat error of
-    Dask's close race is not printed (:class:`_HeartbeatAtCloseFilter`).
+    so the collections are skipped (``gc.freeze`` at exit). The heartbeat error of Dask's
+    close race is not printed (:class:`_HeartbeatAtCloseFilter`). And the modules a task
+    needs are imported before the first task.
     """
     import atexit
     import gc
+    import importlib
 
     atexit.register(gc.freeze)
     logging.getLogger("distributed.worker").addFilter(_HeartbeatAtCloseFilter())
+    # What a task imports where it is used (the kernel, the statistics), imported here: the
+    # first task's recorded seconds (the ETA's) are then its own work, as the others'.
+    for module in ("railbridge.kernel", "railbridge.statistics"):
+        importlib.import_module(module)
 
 
 def _mark_failed(path: Path, indices) -> None:
