@@ -480,11 +480,15 @@ def bootstrap(
 @app.command()
 def fit(
     results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
-    significance: Annotated[float, typer.Option(min=1e-6, max=0.5)] = 0.05,
+    significance: Annotated[
+        float, typer.Option(min=1e-6, max=0.5, help="Significance level of the chi-square test.")
+    ] = 0.05,
     speeds: Annotated[
         list[float] | None, typer.Option("--speed", help="Speeds [m/s] for the histograms (repeatable).")
     ] = None,
-    outdir: Annotated[Path | None, typer.Option("-o", "--outdir")] = None,
+    outdir: Annotated[
+        Path | None, typer.Option("-o", "--outdir", help="Folder for figures and CSV (default: RESULTS).")
+    ] = None,
 ) -> None:
     """Normal, log-normal and GEV fits of the peaks per speed, chi-square test (paper §3.4)."""
     from .outputs import fit_report
@@ -914,7 +918,7 @@ def _open_done_store(store: Path):
     return ds
 
 
-@study_app.command("figures")
+@study_app.command("figures", short_help="Draw the paper's study figures (Figs 2, 8-10, 12-18) from a store.")
 def study_figures_cmd(
     store: Annotated[Path, typer.Argument(help="Study store.")],
     outdir: Annotated[
