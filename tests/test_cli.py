@@ -234,6 +234,14 @@ def test_adaptive_profiles(tmp_path):
     a = xr.open_zarr(out / "results.zarr").peak_acceleration.values
     b = xr.open_zarr(out2 / "results.zarr").peak_acceleration.values
     np.testing.assert_allclose(a, b, rtol=1e-12)
+    # Stopped at max_profiles before the criterion held: said on the terminal and stored.
+    cfg.write_text(cfg.read_text().replace("max_profiles = 24", "max_profiles = 8").replace("0.05", "0.005"))
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--overwrite"])
+    assert res.exit_code == 0, res.output
+    info = json.loads((out / "summary.json").read_text())
+    assert info["adaptive"]["profiles_run"] == 8 and not info["adaptive"]["converged"]
+    note = "profiles = auto: stopped at max_profiles = 8 before s_r < 0.005 held everywhere"
+    assert note in " ".join(res.output.split()) and any(w.startswith(note) for w in info["warnings"])
 
 
 def test_run_with_time_histories(tmp_path):

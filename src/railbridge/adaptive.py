@@ -8,6 +8,7 @@ of a fixed-size run with the same seed.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -16,7 +17,7 @@ import xarray as xr
 from .bridge import Bridge
 from .irregularity import Spectrum, harmonic_profiles
 from .options import DEFAULTS
-from .simulate import simulate
+from .simulate import RailbridgeWarning, simulate
 from .statistics import MIN_BOOTSTRAP_PROFILES, QUANTITIES, bootstrap, convergence, not_estimable_reason
 from .trains import Train
 
@@ -93,6 +94,13 @@ def simulate_adaptive(
             progress(min(1.0, n / max(need, 1)))
         if need <= n or n >= max_profiles:
             break
+    if math.isfinite(need) and need > n:
+        warnings.warn(
+            f"profiles = auto: stopped at max_profiles = {n} before s_r < {s_limit:g} held "
+            f"everywhere (about {need:.0f} profiles needed); raise max_profiles for a converged run",
+            RailbridgeWarning,
+            stacklevel=2,
+        )
     # -1: not estimable (no spread of the peaks; the reason is in the summary).
     ds.attrs["required_profiles"] = int(need) if math.isfinite(need) else -1
     ds.attrs["adaptive_converged"] = int(math.isfinite(need) and need <= n)

@@ -269,6 +269,7 @@ def _simulate_run(cfg, bridge, train, profiles, speeds, kwargs, workers):
                 s_limit=an.criterion,
                 batch=an.batch_profiles,
                 max_profiles=an.max_profiles,
+                resamples=cfg.statistics.resamples,  # the run's K, as its own bootstrap uses
                 workers=workers,
                 progress=lambda f: bar.update(task, completed=f),
                 **kwargs,
