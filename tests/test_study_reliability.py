@@ -355,6 +355,7 @@ def test_cli_status_and_verify_of_a_tampered_store_exit_without_traceback(store)
         res = CliRunner().invoke(app, ["study", cmd, str(store)])
         assert res.exit_code == 2 and isinstance(res.exception, SystemExit), res.output
         assert "is not valid JSON" in " ".join(res.output.split())
+        assert res.output.count(str(store)) == 1, res.output  # verify named it twice
 
 
 # --------------------------------------------------------------------------------------

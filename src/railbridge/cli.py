@@ -645,7 +645,7 @@ def profiles(
     count: Annotated[int, typer.Option(min=1, max=1_000_000, help="Number of profiles.")] = 3,
     length: Annotated[float, typer.Option(min=0.0, max=1e6, help="Track length [m].")] = 100.0,
     seed: Annotated[int, typer.Option(min=0, help="Root seed.")] = DEFAULTS.seed,
-    step: Annotated[float, typer.Option(min=1e-4, help="Sampling step [m].")] = 0.05,
+    step: Annotated[float, typer.Option(min=1e-4, max=1e3, help="Sampling step [m].")] = 0.05,
     psd: Annotated[str, typer.Option(help="german or fra.")] = "german",
     harmonics: Annotated[int, typer.Option(min=1, max=100000)] = DEFAULTS.harmonics,
     output: Annotated[Path, typer.Option("-o", "--output", help="CSV file to write.")] = Path("profiles.csv"),
@@ -855,6 +855,12 @@ def study_run(
     )
 
 
+def _fail_on_store(store: Path, exc: BaseException) -> NoReturn:
+    """One error line about a store, naming it once (store errors often name it already)."""
+    msg = str(exc).splitlines()[0]
+    _fail(msg if msg.startswith(str(store)) else f"{store}: {msg}")
+
+
 @study_app.command("status")
 def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]) -> None:
     """Done / remaining / failed systems and an ETA."""
@@ -865,8 +871,7 @@ def study_status_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
     try:
         st = study_status(store)
     except (ValueError, KeyError, OSError) as exc:
-        msg = str(exc).splitlines()[0]
-        _fail(msg if msg.startswith(str(store)) else f"{store}: {msg}")
+        _fail_on_store(store, exc)
     state = "complete" if st["complete"] else "incomplete"
     console.print(
         f"{store}: {st['done']} done, {st['remaining']} remaining, "
@@ -895,7 +900,7 @@ def study_verify_cmd(store: Annotated[Path, typer.Argument(help="Study store.")]
     try:
         res = verify_store(store)
     except (ValueError, KeyError, OSError) as exc:
-        _fail(f"{store}: {str(exc).splitlines()[0]}")
+        _fail_on_store(store, exc)
     for p in res["problems"]:
         err_console.print(f"problem: {escape(p)}", highlight=False, soft_wrap=True)
     if res["problems"]:
