@@ -506,15 +506,3 @@ def test_a_grid_with_a_bridge_mass_not_above_zero_is_refused_when_defined(tmp_pa
         ValueError, match=r"grid.mass_per_length_min / _max .* every mass of the grid must be positive"
     ):
         load_study(study)
-
-
-def test_a_changed_preset_does_not_keep_the_presets_description(tmp_path):
-    """The description counts the grid ("... = 12 systems x 40 profiles"); a study file that
-    changes the grid of a preset gets one naming what it changed, or its own."""
-    study = tmp_path / "s.toml"
-    study.write_text('preset = "quick"\nname = "tiny"\n[grid]\nspans = [20.0]\n[analysis]\nprofiles = 20\n')
-    assert load_study(study).description == "the quick preset with spans, profiles changed"
-    study.write_text('preset = "quick"\nname = "same"\n')
-    assert load_study(study).description == load_study("quick").description
-    study.write_text('preset = "quick"\ndescription = "mine"\n[grid]\nspans = [20.0]\n')
-    assert load_study(study).description == "mine"

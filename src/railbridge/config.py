@@ -576,10 +576,6 @@ class StudyConfig(_Strict):
             if key not in ("task_systems", "store_peaks"):
                 raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
             upd[key] = val
-        changed = [k for k in upd if k not in ("name", "description") and getattr(base, k) != upd[k]]
-        if self.preset and changed and not self.description:
-            # The preset's own description counts its grid, which is no longer this one's.
-            upd["description"] = f"the {self.preset} preset with {', '.join(changed)} changed"
         return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
 
 
