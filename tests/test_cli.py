@@ -323,3 +323,37 @@ def test_an_output_folder_gets_the_permissions_of_a_folder_the_user_makes(tmp_pa
     assert (tmp_path / "new").stat().st_mode & 0o777 == 0o755
     assert mine.stat().st_mode & 0o777 == 0o750
     assert not list((tmp_path / "new").glob(".mode-probe"))
+
+
+def test_overwrite_through_a_link_replaces_the_folder_it_names(tmp_path):
+    """``-o link --overwrite``, the link naming an earlier run's folder: that folder gets the
+    new run and the link stays. The link itself used to be swapped out, leaving the old
+    results behind it and a stray link to them."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    target = tmp_path / "target"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(target)]).exit_code == 0
+    first = json.loads((target / "summary.json").read_text())["run_id"]
+    (tmp_path / "sl").mkdir()
+    link = tmp_path / "sl" / "link"
+    link.symlink_to(target)
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(link), "--overwrite"])
+    assert res.exit_code == 0, res.output
+    assert link.is_symlink() and link.resolve() == target.resolve()
+    assert json.loads((target / "summary.json").read_text())["run_id"] != first
+    assert [p.name for p in (tmp_path / "sl").iterdir()] == ["link"]
+    assert not list(tmp_path.glob(".railbridge-*"))
+
+
+def test_spellings_a_user_writes(tmp_path):
+    """``trains show`` takes a train file whatever the case of its ``.toml`` (it answered
+    "unknown train"), and ``profiles --psd FRA`` as the track classes are written."""
+    from importlib import resources
+
+    mine = tmp_path / "Mine.TOML"
+    mine.write_text(resources.files("railbridge.data").joinpath("trains", "railjet.toml").read_text())
+    res = runner.invoke(app, ["trains", "show", str(mine)])
+    assert res.exit_code == 0 and "axles" in res.output, res.output
+    f = tmp_path / "p.csv"
+    res = runner.invoke(app, ["profiles", "--psd", "FRA", "--quality", "5", "--length", "10", "-o", str(f)])
+    assert res.exit_code == 0 and f.is_file(), res.output

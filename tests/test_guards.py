@@ -46,6 +46,8 @@ def test_too_few_modes_warn(railjet):
         ds = simulate(bridge, railjet, [80.0], prof)
     notes = json.loads(ds.attrs["warnings"])
     assert any("30 Hz" in n for n in notes) and any("excites up to" in n for n in notes)
+    # Stored as warned, with the bridge's name: a run holds each reason once, not twice.
+    assert all(n.startswith("L = 30 m, f1 = 3.15 Hz: ") for n in notes), notes
 
 
 def test_study_stores_warnings_per_system(tmp_path):
@@ -70,3 +72,22 @@ def test_study_stores_warnings_per_system(tmp_path):
     notes = json.loads(str(xr.open_zarr(tmp_path / "w.zarr", consolidated=False).warnings.values.ravel()[0]))
     assert any("30 Hz" in n for n in notes)
     assert study_status(tmp_path / "w.zarr")["with_warnings"] == 1
+
+
+def test_the_time_estimate_counts_the_modes_and_the_profiles(railjet):
+    """``railbridge run`` printed "up to 0 min 00 s" for a run of 50 modes that took 37 s: the
+    estimate was 3e6 profile-steps per second whatever the modes. Measured since
+    (benchmarks/bench_estimate.py): a step of 50 modes costs ~10x one of 5 with two profiles
+    (the modal matrices), and 150 profiles ~4x two."""
+    from railbridge.simulate import estimate_cost
+
+    def per_step(modes: int, profiles: int) -> float:
+        bridge = Bridge(30.0, 9.47e5, 3.15, 0.01, modes)
+        est = estimate_cost(
+            bridge, railjet, [80.0], profiles, harmonics=1000, shortest_wavelength=3.0, workers=1
+        )
+        return est["seconds"] / est["time_steps"]
+
+    assert per_step(50, 2) > 5 * per_step(5, 2)
+    assert per_step(5, 150) > 3 * per_step(5, 2)
+    assert per_step(50, 150) > 3 * per_step(5, 150)  # the 5-mode one includes the synthesis

@@ -173,10 +173,11 @@ def run(
     """Run one bridge + train over speeds x profiles: results.zarr, summary.json,
     statistics.csv, config.toml and figures in OUTDIR."""
     from .config import CONFIG_KEYS
-    from .outputs import check_outdir, output_lock
+    from .outputs import check_outdir, followed, output_lock
     from .simulate import plausibility
     from .study import StoreLockedError
 
+    outdir = followed(outdir)
     cfg, bridge, train, profiles, speeds, kwargs, cost, notes = _prepare_run(
         config, outdir, overwrite, workers, history, history_profiles
     )
@@ -226,7 +227,7 @@ def _estimate_text(cost: dict) -> str:
     from .study import format_seconds
 
     return (
-        f"{cost['time_steps']:.3g} time steps, up to {format_seconds(cost['seconds'])}, "
+        f"{cost['time_steps']:.3g} time steps, about {format_seconds(cost['seconds'])}, "
         f"{cost['memory_bytes'] / 2**20:.3g} MiB"
     )
 
@@ -540,8 +541,10 @@ def assess(
     from .assess import ASSESS_KEYS
     from .assess import assess as run_assessment
     from .config import assessment_arguments, load_assessment
-    from .outputs import _replace, check_not_working_folder
+    from .outputs import _replace, check_not_working_folder, followed
     from .report import write_assessment
+
+    outdir = followed(outdir)
 
     try:
         cfg = load_assessment(bridge_file)
@@ -654,6 +657,7 @@ def profiles(
     from .irregularity import fra_spectrum, german_spectrum, harmonic_profiles
 
     try:
+        psd = psd.lower()  # "FRA" as the track classes are written
         if psd == "german":
             if not 0 <= quality <= 1:
                 raise InputError("--quality: the German rail quality a must be in [0, 1]")
@@ -722,7 +726,7 @@ def trains_show(name: Annotated[str, typer.Argument(help="Built-in train name or
     from .vehicles import natural_frequencies
 
     try:
-        train = load_train(name) if name.endswith(".toml") else get_train(name)
+        train = load_train(name) if name.lower().endswith(".toml") else get_train(name)
     except InputError as exc:
         _fail(str(exc))
     console.print(Text.assemble((train.name, "bold"), f": {train.description}"))

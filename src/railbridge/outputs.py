@@ -46,6 +46,15 @@ MARKER = ".railbridge-run.json"
 _SCRATCH_PREFIX = ".railbridge-"
 
 
+def followed(outdir: Path) -> Path:
+    """The folder a symbolic link ``-o`` names (else ``outdir``): that folder is written.
+
+    Swapping out the link itself left the old results where it pointed, a link to them
+    beside the new folder, and the link replaced by a plain folder.
+    """
+    return outdir.resolve() if outdir.is_symlink() else outdir
+
+
 def check_not_working_folder(outdir: Path) -> None:
     """Refuse ``-o .`` and any folder that holds the working folder (InputError).
 

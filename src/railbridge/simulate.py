@@ -206,10 +206,15 @@ def simulate(
     return ds
 
 
-#: Kernel throughput used for time estimates [profile-steps/s per thread]: below the
-#: 4.5e6 measured with 151 columns on one core of a 2-core AMD EPYC
-#: (``benchmarks/bench_kernel.py``), so estimates err on the long side.
-KERNEL_RATE = 3.0e6
+#: The time model of :func:`estimate_cost`, one thread [s]: a time step costs
+#: ``a + b N^2`` (N bridge modes) plus ``c + d N^2`` per profile column; synthesising the
+#: wheel input costs ``e`` per profile and grid point per 1000 harmonics, and each speed
+#: ``f`` (its system and the vehicles' start state). Fitted to ``benchmarks/bench_estimate.py``
+#: (N = 1-50, 3 and 151 columns) on the 2-core Xeon and multiplied by 1.5: the measured
+#: time was 0.6-1.5 of the estimate over that grid, on a host whose speed varied 2x within
+#: the hour. The former model, 3e6 profile-steps per second whatever N, gave 0.01-0.06 of
+#: the measured time with two profiles and 0.2-0.55 with 150.
+COST_MODEL = {"a": 12e-6, "b": 0.06e-6, "c": 0.09e-6, "d": 0.0011e-6, "e": 4.2e-7, "f": 0.03}
 
 
 def estimate_cost(
@@ -244,8 +249,8 @@ def estimate_cost(
     dict
         ``memory_bytes`` (the largest arrays: profile phases, wheel input on its grid,
         results), ``profile_steps`` (time steps times profiles + reference, an upper
-        bound: the free vibration may end early), ``seconds`` at :data:`KERNEL_RATE` per
-        thread on ``workers`` threads, and ``time_steps``.
+        bound: the free vibration may end early), ``seconds`` by :data:`COST_MODEL` on
+        ``workers`` threads (an estimate, see there), and ``time_steps``.
     """
     vs = np.asarray(speeds, float)  # [m/s]
     run_train = train.as_moving_forces() if model == "moving-force" else train
@@ -266,12 +271,18 @@ def estimate_cost(
     grid = (x_max - x_min) / (lam / 64.0) if lam > 0 else (x_max - x_min) / 0.25
     memory = 8.0 * (2 * n_profiles * harmonics + 3 * grid * cols + 10 * vs.size * cols)
     threads = max(1, min(workers or os.cpu_count() or 1, vs.size))
+    m, n = COST_MODEL, bridge.modes
+    one_thread = (
+        steps * (m["a"] + m["b"] * n**2 + cols * (m["c"] + m["d"] * n**2))
+        + m["e"] * (cols - 1) * grid * harmonics / 1000
+        + m["f"] * vs.size
+    )
     return {
         "memory_bytes": memory,
         "profile_steps": steps * cols,
         "time_steps": steps,
         # The kernel is memory-bound: two threads give about 1.5x one (threads^0.6).
-        "seconds": steps * cols / (KERNEL_RATE * threads**0.6),
+        "seconds": one_thread / threads**0.6,
     }
 
 
@@ -391,8 +402,11 @@ def check_numerics(
             f"(the greatest of 30 Hz, 1.5 f1 and f3) that EN 1991-2 §6.4.6.3.3(3) asks "
             f"for accelerations: consider more modes"
         )
+    # The stored reasons are the warnings' own text (both end up in a run's warnings, which
+    # held each one twice, with and without the bridge's name).
+    notes = [f"{name}: {note}" for note in notes]
     for note in notes:
-        _w.warn(f"{name}: {note}", RailbridgeWarning, stacklevel=3)
+        _w.warn(note, RailbridgeWarning, stacklevel=3)
     return notes
 
 
