@@ -65,6 +65,9 @@ def test_run_writes_results(tmp_path):
         ("[bridge]\nspam = 3\n", "did you mean 'span'"),
         ("[irregularity]\nwavelengths = [100.0, 2.0]\n", "wavelengths"),
         ("[analysis]\nprofiles = -5\n", "analysis.profiles"),
+        # A table's key at the top level names its table ("did you mean 'span'?" did not).
+        ("span = 30.0\n", "span: unknown key here (it belongs in [bridge])"),
+        ('[irregularity]\nprofile_file = "."\n', "is a folder, not a profile CSV"),
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, text, needle):
@@ -357,3 +360,26 @@ def test_spellings_a_user_writes(tmp_path):
     f = tmp_path / "p.csv"
     res = runner.invoke(app, ["profiles", "--psd", "FRA", "--quality", "5", "--length", "10", "-o", str(f)])
     assert res.exit_code == 0 and f.is_file(), res.output
+
+
+def test_two_history_speeds_that_name_one_group_are_refused(tmp_path):
+    """``--history 60 --history 60.0000001`` wrote one group v60, the second over the first."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SMALL)
+    res = runner.invoke(
+        app, ["run", str(cfg), "-o", str(tmp_path / "o"), "--history", "60", "--history", "60.0000001"]
+    )
+    assert res.exit_code == 2 and "both name the group v60" in res.output, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_run_header_counts_in_words():
+    from railbridge.bridge import Bridge
+    from railbridge.cli import _run_header
+    from railbridge.trains import Train
+    from railbridge.vehicles import MovingForce
+
+    one = Train("one", (MovingForce(20.0, (2.0, 18.0), (1e5, 1e5)),))
+    cost = {"time_steps": 10.0, "seconds": 1.0, "memory_bytes": 1.0}
+    text = _run_header(Bridge(30.0, 9.47e5, 3.15, 0.01, 5), one, None, [60.0], {"model": "interaction"}, cost)
+    assert "(1 vehicle, interaction), 1 speed x 0 profiles + reference" in text

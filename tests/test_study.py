@@ -506,3 +506,15 @@ def test_a_grid_with_a_bridge_mass_not_above_zero_is_refused_when_defined(tmp_pa
         ValueError, match=r"grid.mass_per_length_min / _max .* every mass of the grid must be positive"
     ):
         load_study(study)
+
+
+def test_a_spans_table_is_counted_before_it_is_made_and_its_values_are_clean(tmp_path):
+    """``{start = 10, stop = 1e6, step = 1e-3}`` built 1e9 spans before any check (out of
+    memory); a table's spans carry no float noise (500.00100000000003)."""
+    study = tmp_path / "s.toml"
+    study.write_text('preset = "quick"\n[grid]\nspans = {start = 10, stop = 1e6, step = 1e-3}\n')
+    with pytest.raises(ValueError, match=r"999990001 spans from this table; at most 1000"):
+        load_study(study)
+    study.write_text('preset = "quick"\n[grid]\nspans = {start = 10, stop = 30, step = 0.1}\n')
+    spans = load_study(study).spans
+    assert len(spans) == 201 and spans[-1] == 30.0 and spans[3] == 10.3

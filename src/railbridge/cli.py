@@ -93,12 +93,15 @@ def _prepare_run(config, outdir, overwrite, workers, history, history_profiles) 
 def _run_header(bridge, train, profiles, speeds, kwargs, cost) -> str:
     from .irregularity import Spectrum
 
+    def count(n, word: str) -> str:
+        return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
     auto = isinstance(profiles, Spectrum)
     n_prof = "auto" if auto else profiles.n_profiles if profiles is not None else 0
     return (
         f"railbridge {__version__}: L = {bridge.span:g} m, f1 = {bridge.frequency:g} Hz, "
-        f"train {train.name} ({len(train.vehicles)} vehicles, {kwargs['model']}), "
-        f"{len(speeds)} speeds x {n_prof} profiles + reference "
+        f"train {train.name} ({count(len(train.vehicles), 'vehicle')}, {kwargs['model']}), "
+        f"{count(len(speeds), 'speed')} x {count(n_prof, 'profile')} + reference "
         f"(estimated {_estimate_text(cost)})"
     )
 
@@ -234,9 +237,15 @@ def _estimate_text(cost: dict) -> str:
 
 def _check_history(history: list[float] | None, n_prof: int, cfg) -> None:
     """``--history`` speeds and profile count, checked before any computing."""
+    groups: dict[str, float] = {}
     for v in history or []:
         if not (0.1 <= v <= 250.0):
             raise InputError(f"speed {v:g} is outside 0.1-250 m/s", "--history")
+        # Each speed is the group v<speed:g> of histories.zarr: two that print alike would
+        # write one group, the second over the first.
+        if (other := groups.setdefault(f"v{v:g}", v)) != v:
+            why = f"{other!r} and {v!r} both name the group v{v:g}; give distinct speeds"
+            raise InputError(why, "--history")
     an, irr = cfg.analysis, cfg.irregularity
     random = irr.psd != "none" and an.profiles != 0 and irr.profile_file is None
     if history and random and an.profiles != "auto" and n_prof > int(an.profiles):

@@ -7,6 +7,7 @@ configuration is the paper's case study (§3.1) with 150 profiles.
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -60,6 +61,10 @@ def _speed_list(v: Any) -> Any:
             )
         return clean
     return v
+
+
+#: Most spans a study grid takes (the paper's has 9): each is a set of bridges to simulate.
+MAX_SPANS = 1000
 
 
 class _Strict(BaseModel):
@@ -467,10 +472,14 @@ class GridConfig(_Strict):
                 start, stop, step = float(v["start"]), float(v["stop"]), float(v["step"])
             except (KeyError, TypeError, ValueError):
                 raise ValueError("spans as a table needs numeric start, stop, step [m]") from None
-            if step <= 0 or stop < start:
-                raise ValueError("spans: need step > 0 and stop >= start [m]")
+            if not all(map(math.isfinite, (start, stop, step))) or step <= 0 or stop < start:
+                raise ValueError("spans: need finite start, stop, step with step > 0 and stop >= start [m]")
             n = int(round((stop - start) / step)) + 1
-            return [start + k * step for k in range(n)]
+            if n > MAX_SPANS:
+                # Counted before the list is made: 1e9 spans ran out of memory first.
+                raise ValueError(f"{n} spans from this table; at most {MAX_SPANS} [m]")
+            # 12 significant digits drop the float noise of start + k step (500.00100000000003).
+            return [float(f"{start + k * step:.12g}") for k in range(n)]
         return v
 
 

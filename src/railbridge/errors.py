@@ -136,6 +136,15 @@ def _is_table(value: Any) -> bool:
     return isinstance(value, dict) or (isinstance(value, list) and any(isinstance(v, dict) for v in value))
 
 
+def _table_of(model: type | None, key: str) -> str | None:
+    """The table of ``model`` whose fields include ``key`` (its first), or None."""
+    for name, field in getattr(model, "model_fields", {}).items():
+        for kind in (field.annotation, *get_args(field.annotation)):
+            if key in getattr(kind, "model_fields", {}):
+                return str(name)
+    return None
+
+
 def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: type | None = None) -> str:
     """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
@@ -159,7 +168,12 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: 
     loc = ".".join(parts).replace(".[", "[") or "(top level)"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        msg = "unknown key" + _suggest(str(err["loc"][-1]), known_keys)
+        key = str(err["loc"][-1])
+        home = _table_of(model, key) if len(err["loc"]) == 1 else None
+        # A key of a table written at the top level: name its table ("did you mean 'span'?"
+        # for ``span`` told nothing).
+        hint = f" here (it belongs in [{home}])" if home else _suggest(key, known_keys)
+        msg = "unknown key" + hint
     elif err["type"] != "missing" and "input" in err and not _is_table(err["input"]):
         msg = f"{msg} (got {err['input']!r})"
     unit = unit_of(model, tuple(err["loc"]))

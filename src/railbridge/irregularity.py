@@ -431,6 +431,8 @@ class TabulatedProfile:
 def read_profile_csv(path: str | Path, interpolation: str = "cubic") -> TabulatedProfile:
     """Read a profile CSV with columns ``x [m], r [m]`` (a header line is allowed)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"is a folder, not a profile CSV: {path}", key="path")
     if not path.is_file():
         raise InputError(f"file not found: {path}", key="path")
     try:
