@@ -240,6 +240,10 @@ def test_overwrite_replaces_only_an_earlier_assessment(tmp_path, report):
             'names = ["hslm-a1", "hslm-a3", "ice2"]', 'names = ["hslm-a1"]\ninteraction = "none"'
         )
     )
+    empty = tmp_path / "empty"
+    empty.mkdir()  # taken as it is, as by `run` (it was refused, with and without --overwrite)
+    assert run_cli("assess", "b.toml", "-o", "empty", cwd=tmp_path).returncode == 0
+    assert (empty / "report.html").is_file()
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "thesis.tex").write_text("precious")

@@ -68,6 +68,7 @@ def test_run_writes_results(tmp_path):
         # A table's key at the top level names its table ("did you mean 'span'?" did not).
         ("span = 30.0\n", "span: unknown key here (it belongs in [bridge])"),
         ('[irregularity]\nprofile_file = "."\n', "is a folder, not a profile CSV"),
+        ('[train]\nname = ""\n', "train.name"),  # it meant railjet, silently
     ],
 )
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path, text, needle):
@@ -105,6 +106,8 @@ def test_profiles_make_their_folder_and_refuse_a_folder_as_the_file(tmp_path):
     assert np.genfromtxt(f, delimiter=",", names=True).dtype.names == ("x", "r0", "r1")
     res = runner.invoke(app, [*args, str(tmp_path / "new")])
     assert res.exit_code == 2 and "cannot write the profiles" in res.output
+    res = runner.invoke(app, ["profiles", "--length", "1", "--step", "5", "-o", str(tmp_path / "q.csv")])
+    assert res.exit_code == 2 and "--step: 5 m is longer than --length 1 m" in res.output, res.output
     assert "internal error" not in res.output
 
 
@@ -188,6 +191,10 @@ def test_bootstrap_and_fit_commands(small_run):
     assert (out / "bootstrap_acceleration.csv").is_file()
     assert (out / "bootstrap_convergence_acceleration.png").is_file()
     assert (out / "bootstrap_histograms_acceleration.png").is_file()
+    # A deflection's sigma_f (order 1e-5 m) printed as "0.000 N^-0.450 + -0.000".
+    res = runner.invoke(app, ["bootstrap", str(out), "--resamples", "300", "--quantity", "deflection"])
+    assert res.exit_code == 0 and "sigma_f = " in res.output, res.output
+    assert "sigma_f = 0.000 " not in res.output and "+ -" not in res.output, res.output
     res = runner.invoke(app, ["fit", str(out)])
     assert res.exit_code == 0, res.output
     assert "lognormal" in res.output

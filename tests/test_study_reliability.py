@@ -421,13 +421,13 @@ def test_study_file_with_too_few_profiles_or_bad_task_systems(tmp_path):
     few.write_text(base + "[analysis]\nprofiles = 6\n")
     with pytest.raises(
         ValueError,
-        match=rf"few.toml: profiles: must be an integer >= "
+        match=rf"few.toml: analysis.profiles: must be an integer >= "
         rf"{MIN_PROFILES}",
     ):
         load_study(few)
     zero = tmp_path / "zero.toml"
     zero.write_text(base + f"[analysis]\nprofiles = {MIN_PROFILES}\n[execution]\ntask_systems = 0\n")
-    with pytest.raises(ValueError, match=r"zero.toml: task_systems: must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"zero.toml: execution.task_systems: must be an integer >= 1"):
         load_study(zero)
     res = CliRunner().invoke(app, ["study", "run", str(few), "--store", str(tmp_path / "x")])
     assert res.exit_code == 2 and isinstance(res.exception, SystemExit), res.output

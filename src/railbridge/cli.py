@@ -476,8 +476,9 @@ def bootstrap(
     vv, (a, b, c) = rep["speed"], rep["fit"]
     if rep["required_1pct"] is not None:
         console.print(
-            f"v = {vv:g} m/s: sigma_f = {a:.3f} N^{b:.3f} + {c:.3f}; required (1 %, "
-            f"mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
+            # .3g: a deflection's sigma_f is of order 1e-5 m, which .3f printed as 0.000.
+            f"v = {vv:g} m/s: sigma_f = {a:.3g} N^{b:.3f} {'-' if c < 0 else '+'} {abs(c):.3g}; "
+            f"required (1 %, mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
             f"of the mean"
         )
     else:
@@ -559,9 +560,12 @@ def assess(
         cfg = load_assessment(bridge_file)
         kwargs = assessment_arguments(cfg)
         check_not_working_folder(outdir)
-        if outdir.exists() and not overwrite:
+        # An empty folder is taken as it is by `run` too (refused, then refused again with
+        # --overwrite as "not an assessment").
+        taken = outdir.exists() and not (outdir.is_dir() and not any(outdir.iterdir()))
+        if taken and not overwrite:
             raise InputError(f"-o {outdir}: exists; use --overwrite to replace it")
-        if outdir.exists() and not (outdir.is_dir() and (outdir / ASSESS_MARKER).is_file()):
+        if taken and not (outdir.is_dir() and (outdir / ASSESS_MARKER).is_file()):
             # --overwrite replaces only a folder an earlier assessment wrote, never anything else.
             raise InputError(f"-o {outdir}: exists and is not an assessment railbridge wrote; not replaced")
     except InputError as exc:
@@ -667,6 +671,8 @@ def profiles(
 
     try:
         psd = psd.lower()  # "FRA" as the track classes are written
+        if step > length > 0:  # one sample at x = 0 would be written, "over" the length
+            raise InputError(f"--step: {step:g} m is longer than --length {length:g} m")
         if psd == "german":
             if not 0 <= quality <= 1:
                 raise InputError("--quality: the German rail quality a must be in [0, 1]")

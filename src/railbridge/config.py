@@ -114,7 +114,7 @@ class BridgeConfig(_Strict):
 class TrainConfig(_Strict):
     """``[train]``: a built-in ``name`` or a train ``file``; the vehicle ``model``."""
 
-    name: str | None = "railjet"
+    name: Annotated[str, Field(min_length=1)] | None = "railjet"  # "" used to mean railjet
     file: str | None = None
     model: Model = DEFAULTS.model
 
@@ -585,7 +585,14 @@ class StudyConfig(_Strict):
             if key not in ("task_systems", "store_peaks"):
                 raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
             upd[key] = val
-        return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
+        try:
+            return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
+        except InputError as exc:
+            # StudySpec names its own fields; a study file's keys live in tables.
+            for field, key in (("task_systems", "execution.task_systems"), ("profiles", "analysis.profiles")):
+                if exc.message.startswith(f"{field}: "):
+                    raise InputError(key + exc.message.removeprefix(field)) from None
+            raise
 
 
 _STUDY_KEYS = model_keys(
