@@ -585,15 +585,11 @@ class StudyConfig(_Strict):
             if key not in ("task_systems", "store_peaks"):
                 raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
             upd[key] = val
-        try:
-            return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
-        except InputError as exc:
-            # StudySpec names its own fields; a study file's keys live in tables.
-            for field, key in (("task_systems", "execution.task_systems"), ("profiles", "analysis.profiles")):
-                if exc.message.startswith(f"{field}: "):
-                    raise InputError(key + exc.message.removeprefix(field)) from None
-            raise
+        return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
 
+
+#: StudySpec's fields -> a study file's keys, for messages (InputError.keyed).
+STUDY_KEYS = {"profiles": "analysis.profiles", "task_systems": "execution.task_systems"}
 
 _STUDY_KEYS = model_keys(
     StudyConfig, GridConfig, StudyAnalysisConfig, TrainConfig, IrregularityConfig, StatisticsConfig
@@ -618,7 +614,7 @@ def load_study(name_or_path: str | Path):
     try:
         return cfg.to_spec()
     except InputError as exc:
-        raise exc.keyed(CONFIG_KEYS).located(path) from None
+        raise exc.keyed({**CONFIG_KEYS, **STUDY_KEYS}).located(path) from None
 
 
 # --------------------------------------------------------------------------------------

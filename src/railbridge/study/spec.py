@@ -63,7 +63,7 @@ MASS_MAX: tuple[float, float] = (
 def _count(value: object, name: str, minimum: int, why: str = "") -> int:
     """``value`` as an int >= ``minimum``, or an InputError naming ``name``."""
     if not isinstance(value, int | np.integer) or isinstance(value, bool | np.bool_) or value < minimum:
-        raise InputError(f"{name}: must be an integer >= {minimum}{why} (got {value!r}) [count]")
+        raise InputError(f"must be an integer >= {minimum}{why} (got {value!r}) [count]", key=name)
     return int(value)
 
 
