@@ -89,6 +89,25 @@ def test_disk_error_is_reported_and_earlier_regions_survive(tmp_path, monkeypatc
     assert study_status(store)["complete"]
 
 
+def test_a_failed_part_of_a_split_bridge_flags_its_systems_and_resume_completes(tmp_path, monkeypatch, clean):
+    """On two workers the last two bridges (here both) are split by speed into two parts
+    each; a part that fails for good flags its bridge's systems failed (both qualities), the
+    other bridge is written, and a resume on one worker (no split) completes the store
+    with the same numbers."""
+    store = tmp_path / "s.zarr"
+    monkeypatch.setenv("RAILBRIDGE_FAULT_INJECT", "part-error:1,0,0,0")
+    stats = run_study(SPEC, store, workers=2)
+    assert stats["failed"] == 2 and "a part of a bridge's speeds failed" in stats["errors"][0]
+    partial = _load(store)
+    assert partial.done.values[0].all() and not partial.done.values[1].any()
+    assert partial.failed.values[1].all() and not partial.failed.values[0].any()
+    _same(partial, clean, where=partial.done.astype(bool))
+    monkeypatch.delenv("RAILBRIDGE_FAULT_INJECT")
+    stats = run_study(SPEC, store, workers=1)
+    assert stats["already_done"] == 2 and stats["failed"] == 0
+    _same(_load(store), clean)
+
+
 def test_verify_finds_damaged_region(tmp_path, clean):
     import zarr
 

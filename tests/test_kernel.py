@@ -223,3 +223,41 @@ def test_simulate_superposed_qualities_match_the_numpy_path(case_bridge):
         np.testing.assert_allclose(b[k].values, a[k].values, rtol=1e-9)
     for k in ("peak_deflection_position", "peak_acceleration_position"):
         np.testing.assert_array_equal(b[k].values, a[k].values)
+
+
+def test_speeds_integrated_in_parts_assemble_to_the_whole_run_bit_for_bit(case_bridge):
+    """What a study does with its last bridges: the speeds split into parts, each part
+    prepared without warnings and integrated in its own call, then assembled. The peaks,
+    the time steps and the warnings are the whole run's, to the last bit (a speed's run
+    depends on the whole speed set only through what ``prepare_simulation`` settles)."""
+    import json
+    import warnings
+
+    from railbridge.bridge import Bridge
+    from railbridge.simulate import (
+        RailbridgeWarning,
+        integrate_speeds,
+        peaks_dataset,
+        prepare_simulation,
+        simulate,
+    )
+
+    train = Train("two", get_train("railjet").vehicles[:2])
+    prof = harmonic_profiles(german_spectrum(1.0), 3, 200, seed=4)
+    speeds = [30.0, 95.0, 55.0, 70.0]  # not in order
+    # Two modes: the run warns that they do not reach the excitation's frequencies.
+    bridge = Bridge(case_bridge.span, case_bridge.mass, case_bridge.frequency, case_bridge.damping, 2)
+    kw = dict(approach=2.0, free_vibration=0.05, points=11)
+    with pytest.warns(RailbridgeWarning):
+        whole = simulate(bridge, train, speeds, prof, workers=1, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the parts warn nothing: their assembly does
+        sim = prepare_simulation(bridge, train, speeds, prof, warn=False, **kw)
+        parts = [integrate_speeds(sim, idx, workers=1) for idx in ([1, 3], [0], [2])]
+    results = {k: v for part in parts for k, v in part.items()}
+    split = peaks_dataset(sim, results)
+    assert split.attrs == whole.attrs and json.loads(split.attrs["warnings"])
+    for name in whole.variables:
+        np.testing.assert_array_equal(split[name].values, whole[name].values, err_msg=name)
+    with pytest.raises(ValueError, match="all 4 speeds"):
+        peaks_dataset(sim, {k: results[k] for k in (0, 1, 3)})

@@ -1,5 +1,6 @@
 """Studies on a real Dask LocalCluster: identical stores, resume after SIGKILL, locks."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -103,12 +104,14 @@ def test_tasks_go_out_only_to_free_threads(tmp_path):
 
     study = tmp_path / "tiny.toml"
     study.write_text(TINY_TOML)
-    spec = load_study(study)  # 6 bridges: 6 tasks, more than Dask's queueing threshold of 2 x 2
+    # 6 bridges, more than Dask's queueing threshold of 2 x 2: 4 tasks, and the last 2
+    # bridges split by speed into 2 parts each and then written (its 1 quality): 10 tasks.
+    spec = load_study(study)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         seen = MostProcessing(cluster.scheduler)
         cluster.scheduler.add_plugin(seen)
         stats = run_study(spec, tmp_path / "s.zarr", scheduler=cluster.scheduler_address, task_systems=1)
-    assert stats["failed"] == 0 and stats["tasks"] == seen.started == 6
+    assert stats["failed"] == 0 and stats["tasks"] == seen.started == 10
     assert seen.most == 1
 
 
@@ -316,7 +319,6 @@ def test_common_random_numbers_across_systems(monkeypatch, shared):
 
     A bridge runs with all its qualities as one stacked set of profiles: quality q's rows
     are its own draws, with its own spectrum's amplitudes."""
-    import dataclasses
 
     import railbridge.study as study_mod
     import railbridge.study.runner as runner_mod  # where run_bridge looks up simulate
@@ -383,7 +385,6 @@ def test_stacked_qualities_give_each_quality_its_own_results(shared):
     """A bridge run with all qualities stacked as one set of profiles (what a study does)
     gives every quality the peaks of its own separate run, to rounding: with shared
     phases the qualities are integrated once and superposed (eq. M24)."""
-    import dataclasses
     import warnings
 
     from railbridge.irregularity import german_spectrum, harmonic_profiles, stack_profiles
@@ -487,6 +488,25 @@ def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
     assert "heartbeat" not in out.stderr
     assert "frozen before exit: False" in out.stdout and "frozen at exit: True" in out.stdout
     assert "before: False False" in out.stdout and "after: True True" in out.stdout
+
+
+def test_the_workers_of_a_study_s_own_cluster_run_without_dask_s_profiler(tmp_path):
+    """Asked from inside the run (its progress callback, through the client it made): every
+    worker of the LocalCluster a study starts has Dask's statistical profiler off. The
+    process running the study keeps its own Dask configuration."""
+    import dask
+    from distributed import default_client
+
+    seen = []
+
+    def progress(done, total):
+        if not seen:
+            seen.append(default_client().run(lambda: dask.config.get("distributed.worker.profile.enabled")))
+
+    spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
+    run_study(spec, tmp_path / "s.zarr", workers=2, progress=progress)
+    assert len(seen[0]) == 2 and not any(seen[0].values())
+    assert dask.config.get("distributed.worker.profile.enabled") is True
 
 
 @pytest.mark.parametrize(

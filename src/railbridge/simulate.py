@@ -8,12 +8,14 @@ qualities sharing their phases) are integrated once and superposed (eq. M24).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -45,6 +47,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "simulate",
+    "Simulation",
+    "prepare_simulation",
+    "integrate_speeds",
+    "peaks_dataset",
     "time_history",
     "estimate_cost",
     "plausibility",
@@ -150,6 +156,83 @@ def simulate(
         where (``*_position`` [m]) and when (``*_time`` [s]) each occurred,
         ``reference_*`` for perfect rails, ``time_step(speed)`` [s].
     """
+    sim = prepare_simulation(
+        bridge,
+        train,
+        speeds,
+        profiles,
+        model=model,
+        time_step=time_step,
+        steps_per_period=steps_per_period,
+        approach=approach,
+        free_vibration=free_vibration,
+        points=points,
+        backend=backend,
+        batch=batch,
+        integrator=integrator,
+    )
+    results = integrate_speeds(sim, range(sim.speeds.size), workers=workers, progress=progress)
+    return peaks_dataset(sim, results)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What :func:`simulate` settles before it integrates (:func:`prepare_simulation`).
+
+    A speed's integration (:func:`integrate_speeds`) depends only on this and the speed's
+    index, so any subset of the speeds can be integrated apart, in any process, and
+    assembled (:func:`peaks_dataset`) into the Dataset :func:`simulate` returns, bit for
+    bit: a study splits its last bridges' speeds over its workers this way.
+    """
+
+    bridge: Bridge
+    #: the train as integrated (its static loads for ``model="moving-force"``)
+    train: Train
+    #: (S,) speeds [m/s]
+    speeds: np.ndarray
+    #: (S,) time step per speed [s]
+    time_steps: np.ndarray
+    #: evaluation points, support to support [m]
+    points: np.ndarray
+    #: the profiles as given (the Dataset's profile count) and as integrated (None for moving forces)
+    profiles: Profiles
+    run_profiles: Profiles
+    #: the wheel-input grid: track range [m] (:func:`track_range`, for every speed's step) and spacing [m]
+    track: tuple[float, float]
+    grid_step: float
+    batches: tuple[Batch, ...]
+    #: the warnings of the whole speed set (:func:`plausibility`, :func:`check_numerics`)
+    notes: tuple[str, ...]
+    model: str
+    integrator: str
+    backend: str
+    approach: float
+    free_vibration: float
+
+
+def prepare_simulation(
+    bridge: Bridge,
+    train: Train,
+    speeds: Sequence[float],
+    profiles: Profiles = None,
+    *,
+    model: str = "interaction",
+    time_step: float | str = "auto",
+    steps_per_period: int | None = None,
+    approach: float = DEFAULT_APPROACH,
+    free_vibration: float = DEFAULT_FREE_VIBRATION,
+    points: int = DEFAULT_POINTS,
+    backend: str = "numba",
+    batch: int = 256,
+    integrator: str = DEFAULT_INTEGRATOR,
+    warn: bool = True,
+) -> Simulation:
+    """Check the inputs of :func:`simulate` (same parameters) and settle its time steps,
+    track range and profile batches, without integrating.
+
+    ``warn=False`` records the warnings in ``notes`` without issuing them (the pieces of
+    a split run, whose assembly issues them once).
+    """
     if model not in ("interaction", "moving-force"):
         raise ValueError(f"model must be 'interaction' or 'moving-force', got {model!r}")
     vs = np.asarray(speeds, float)  # [m/s]
@@ -158,35 +241,79 @@ def simulate(
     if points < 3:
         raise ValueError("points must be at least 3 (two supports and midspan)")
     run_train = train.as_moving_forces() if model == "moving-force" else train
-    n_prof = profiles.n_profiles if profiles is not None else 0
     # Moving forces do not see the rail: every profile equals the reference.
     run_profiles = None if model == "moving-force" else profiles
-    x_pts = np.linspace(0.0, bridge.span, points)
-    notes = plausibility(bridge, train, vs)
-    for note in notes:
-        warnings.warn(note, RailbridgeWarning, stacklevel=2)
-    dts, numerics = time_steps(bridge, run_train, vs, run_profiles, time_step, steps_per_period, integrator)
-    notes += numerics
-    x_min, x_max = track_range(bridge, run_train, approach, float(vs.max() * dts.max()))
-    h = _grid_step(run_profiles)
-    plans = integration_batches(run_profiles, batch, backend)
+    # (catch_warnings changes the process's filters: only entered when asked to be quiet.)
+    with contextlib.nullcontext() if warn else warnings.catch_warnings():
+        if not warn:
+            warnings.simplefilter("ignore", RailbridgeWarning)
+        notes = plausibility(bridge, train, vs)
+        for note in notes:
+            warnings.warn(note, RailbridgeWarning, stacklevel=3)
+        dts, numerics = time_steps(
+            bridge, run_train, vs, run_profiles, time_step, steps_per_period, integrator
+        )
+    return Simulation(
+        bridge=bridge,
+        train=run_train,
+        speeds=vs,
+        time_steps=dts,
+        points=np.linspace(0.0, bridge.span, points),
+        profiles=profiles,
+        run_profiles=run_profiles,
+        track=track_range(bridge, run_train, approach, float(vs.max() * dts.max())),
+        grid_step=_grid_step(run_profiles),
+        batches=tuple(integration_batches(run_profiles, batch, backend)),
+        notes=tuple(notes + numerics),
+        model=model,
+        integrator=integrator,
+        backend=backend,
+        approach=approach,
+        free_vibration=free_vibration,
+    )
+
+
+def integrate_speeds(
+    sim: Simulation,
+    indices: Sequence[int],
+    *,
+    workers: int | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> dict[int, list[PeakResult]]:
+    """Integrate the speeds ``sim.speeds[indices]``: each index's peaks, per profile batch.
+
+    Parameters
+    ----------
+    sim : Simulation
+    indices : sequence of int
+        Indices into ``sim.speeds``.
+    workers : int, optional
+        Threads running speeds in parallel (default: CPU count).
+    progress : callable, optional
+        Called with the fraction of these speeds done after each speed.
+    """
+    indices = [int(k) for k in indices]
     from . import kernel
 
-    integrate = kernel.integrate if backend == "numba" else integrate_numpy
+    integrate = kernel.integrate if sim.backend == "numba" else integrate_numpy
+    plans, vs, dts = sim.batches, sim.speeds, sim.time_steps
+    n_prof = sim.profiles.n_profiles if sim.profiles is not None else 0
 
     def one(k: int) -> list[PeakResult]:
-        sys = build_system(bridge, run_train, vs[k], dts[k], approach, free_vibration, integrator)
+        sys = build_system(
+            sim.bridge, sim.train, vs[k], dts[k], sim.approach, sim.free_vibration, sim.integrator
+        )
         res = []
         for c, ex in zip(plans, inputs, strict=True):
             state0 = initial_state(sys, c.profiles, ex, reference=c.reference)
             if c.superposition is None:
-                res.append(integrate(sys, ex, state0, x_pts))
+                res.append(integrate(sys, ex, state0, sim.points))
             else:
-                res.append(kernel.integrate(sys, ex, state0, x_pts, superposition=c.superposition))
+                res.append(kernel.integrate(sys, ex, state0, sim.points, superposition=c.superposition))
         return res if plans[0].outputs is None else [_gather_superposed(res, plans, n_prof)]
 
-    order = np.argsort(vs)  # slow speeds (long runs) first balances the threads
-    results: list = [None] * vs.size
+    order = sorted(indices, key=lambda k: vs[k])  # slow speeds (long runs) first balances the threads
+    results: dict[int, list[PeakResult]] = {}
     workers = workers or os.cpu_count() or 1
     # One BLAS thread: the matrices are small, and OpenBLAS's own threads, which spin after
     # each call, took the cores from the kernel's threads (the case study's simulation ran
@@ -194,15 +321,30 @@ def simulate(
     # the caller, so a run's peaks equal a study worker's bit for bit. (The limit is the
     # process's: simulate calls in several threads of one caller share it.)
     with threadpool_limits(limits=1, user_api="blas"):
-        inputs = [wheel_input(c.profiles, x_min, x_max, h, reference=c.reference) for c in plans]
+        x_min, x_max = sim.track
+        inputs = [wheel_input(c.profiles, x_min, x_max, sim.grid_step, reference=c.reference) for c in plans]
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for done, (k, res) in enumerate(zip(order, pool.map(one, order), strict=True), 1):
                 results[k] = res
                 if progress is not None:
-                    progress(done / vs.size)
-    ds = _to_dataset(bridge, vs, dts, x_pts, results, n_prof, model, profiles)
-    ds.attrs["warnings"] = json.dumps(notes)
-    ds.attrs["integrator"] = integrator
+                    progress(done / len(order))
+    return {k: results[k] for k in indices}
+
+
+def peaks_dataset(sim: Simulation, results: Mapping[int, list[PeakResult]]) -> xr.Dataset:
+    """The Dataset of :func:`simulate` from every speed's integration (:func:`integrate_speeds`,
+    possibly in parts: their union must hold each index of ``sim.speeds`` once)."""
+    if sorted(results) != list(range(sim.speeds.size)):
+        raise ValueError(
+            f"peaks_dataset needs the results of all {sim.speeds.size} speeds, got {sorted(results)}"
+        )
+    n_prof = sim.profiles.n_profiles if sim.profiles is not None else 0
+    ordered = [results[k] for k in range(sim.speeds.size)]
+    ds = _to_dataset(
+        sim.bridge, sim.speeds, sim.time_steps, sim.points, ordered, n_prof, sim.model, sim.profiles
+    )
+    ds.attrs["warnings"] = json.dumps(list(sim.notes))
+    ds.attrs["integrator"] = sim.integrator
     return ds
 
 

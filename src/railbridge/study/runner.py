@@ -1,12 +1,14 @@
-"""Running a study on Dask: one bridge, the Dask task that writes its regions, the run.
+"""Running a study on Dask: one bridge, the Dask tasks that write its regions, the run.
 
 :func:`run_study` takes the store's lock, creates or resumes the store and runs every
 system not yet done (:func:`pending`) on a Dask cluster. A task (:func:`_write_task`)
 computes a fixed group of bridges, each with all its rail qualities in one run
 (:func:`run_bridge`), writes each pending system's region, flushes it to disk and only
 then sets its ``done`` flag; the systems of a failed task that are not done are flagged
-``failed``. ``RAILBRIDGE_FAULT_INJECT`` drives the fault tests.
-"""
+``failed``. The last bridges of a run on several workers are split by speed
+(:func:`_jobs`): their parts (:func:`_speeds_task`) run in parallel and each system is
+then assembled and written by a task of its own, bit for bit what the whole run gives.
+``RAILBRIDGE_FAULT_INJECT`` drives the fault tests."""
 
 from __future__ import annotations
 
@@ -20,13 +22,21 @@ import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import xarray as xr
 
 from ..errors import require
-from ..simulate import simulate
-from ..trains import get_train
+from ..simulate import (
+    Simulation,
+    estimate_cost,
+    integrate_speeds,
+    peaks_dataset,
+    prepare_simulation,
+    simulate,
+)
+from ..trains import Train, get_train
 from .locks import held_lock
 from .spec import StudySpec, System, _count, bridge_profiles, systems
 from .store import (
@@ -70,13 +80,22 @@ def run_bridge(spec: StudySpec, family: Sequence[System], workers: int = 1) -> l
     the smooth-rail reference) is done once for all qualities: with the paper's 20-150
     profiles that work is most of a run's cost.
     """
+    _check_family(spec, family)
+    ds = simulate_bridge(spec, family[0], list(spec.speeds), workers)
+    return [_region(spec, _quality(spec, ds, q)) for q in range(len(family))]
+
+
+def _check_family(spec: StudySpec, family: Sequence[System]) -> None:
     if [s.index[4] for s in family] != list(range(len(spec.qualities))) or any(
         s.index[:4] != family[0].index[:4] for s in family
     ):
         raise ValueError("run_bridge needs the systems of one bridge, one per rail quality, in order")
+
+
+def _quality(spec: StudySpec, ds: xr.Dataset, q: int) -> xr.Dataset:
+    """Quality q's columns of a bridge's stacked profiles (:func:`bridge_profiles`)."""
     n = spec.profiles
-    ds = simulate_bridge(spec, family[0], list(spec.speeds), workers)
-    return [_region(spec, ds.isel(profile=slice(q * n, (q + 1) * n))) for q in range(len(family))]
+    return ds.isel(profile=slice(q * n, (q + 1) * n))
 
 
 def simulate_bridge(spec: StudySpec, system: System, speeds: Sequence[float], workers: int = 1) -> xr.Dataset:
@@ -87,13 +106,31 @@ def simulate_bridge(spec: StudySpec, system: System, speeds: Sequence[float], wo
         get_train(spec.train),
         list(speeds),
         bridge_profiles(spec),
-        model=spec.model,
-        steps_per_period=spec.steps_per_period,
-        approach=spec.approach,
-        free_vibration=spec.free_vibration,
-        points=spec.points,
+        **_simulation_options(spec),
         workers=workers,
-        integrator=spec.integrator,
+    )
+
+
+def _simulation_options(spec: StudySpec) -> dict:
+    return {
+        "model": spec.model,
+        "steps_per_period": spec.steps_per_period,
+        "approach": spec.approach,
+        "free_vibration": spec.free_vibration,
+        "points": spec.points,
+        "integrator": spec.integrator,
+    }
+
+
+def _bridge_simulation(spec: StudySpec, system: System, warn: bool = True) -> Simulation:
+    """What :func:`simulate_bridge` at all the study's speeds settles before integrating."""
+    return prepare_simulation(
+        system.bridge(spec.modes),
+        get_train(spec.train),
+        list(spec.speeds),
+        bridge_profiles(spec),
+        **_simulation_options(spec),
+        warn=warn,
     )
 
 
@@ -124,12 +161,15 @@ def _region(spec: StudySpec, ds: xr.Dataset) -> xr.Dataset:
     return res.expand_dims({d: 1 for d in GRID_DIMS})
 
 
-def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]], threads: int = 1) -> list[tuple]:
+def _write_task(
+    path: str, spec_json: str, indices: list[tuple[int, ...]], parts: list[tuple[dict, float]] | None = None
+) -> list[tuple]:
     """Dask task: compute some systems, write each region, then flag it done.
 
-    ``threads`` runs a system's speeds in that many threads (the last tasks use every
-    core, so a lone final task does not leave the other cores idle); results do not
-    depend on it.
+    ``parts`` are the results of :func:`_speeds_task` for every speed of the one bridge of
+    ``indices``, when its speeds were integrated as several tasks: the systems are then
+    assembled from them (:func:`railbridge.simulate.peaks_dataset`), bit for bit what the
+    bridge's whole run gives.
     """
     spec = StudySpec.from_json(spec_json)
     table: dict[tuple[int, ...], System] = {s.index: s for s in systems(spec)}
@@ -141,13 +181,34 @@ def _write_task(path: str, spec_json: str, indices: list[tuple[int, ...]], threa
         t0 = time.perf_counter()
         todo = [tuple(i) for i in indices if tuple(i[:4]) == bridge_index]
         family = [table[(*bridge_index, q)] for q in range(nq)]
-        results = run_bridge(spec, family, workers=threads)
-        seconds = (time.perf_counter() - t0) / nq
+        if parts is None:
+            results = dict(enumerate(run_bridge(spec, family, workers=1)))
+            seconds = (time.perf_counter() - t0) / nq
+        else:
+            peaks: dict[int, list] = {}
+            for part, _ in parts:
+                peaks.update(part)
+            ds = peaks_dataset(_bridge_simulation(spec, family[0]), peaks)
+            results = {i[4]: _region(spec, _quality(spec, ds, i[4])) for i in todo}
+            # The bridge's integration is shared by its qualities; each writes its own statistics.
+            seconds = sum(s for _, s in parts) / nq + (time.perf_counter() - t0) / len(todo)
         for idx in todo:
             _inject_fault(idx)
             _write_region(path, spec, idx, results[idx[4]], seconds)
             written.append(idx)
     return written
+
+
+def _speeds_task(spec_json: str, bridge_index: tuple[int, ...], speeds: list[int]) -> tuple[dict, float]:
+    """Dask task: integrate some of one bridge's speeds (indices into ``spec.speeds``), for
+    :func:`_write_task` to assemble; returns the peaks by speed index and the seconds taken."""
+    t0 = time.perf_counter()
+    spec = StudySpec.from_json(spec_json)
+    system = next(s for s in systems(spec) if s.index == (*bridge_index, 0))
+    _inject_fault(bridge_index, part=True)
+    # Its warnings are the whole speed set's, issued once by the task that assembles them.
+    peaks = integrate_speeds(_bridge_simulation(spec, system, warn=False), speeds, workers=1)
+    return peaks, time.perf_counter() - t0
 
 
 def _write_region(path: str, spec: StudySpec, idx: tuple[int, ...], res: xr.Dataset, seconds: float) -> None:
@@ -172,26 +233,30 @@ def _write_region(path: str, spec: StudySpec, idx: tuple[int, ...], res: xr.Data
         flags.to_zarr(path, region=region, consolidated=False)
 
 
-def _inject_fault(idx: tuple[int, ...]) -> None:
+def _inject_fault(idx: tuple[int, ...], part: bool = False) -> None:
     """Fault injection for the fault tests, driven by ``RAILBRIDGE_FAULT_INJECT``.
 
-    ``kill-once:MARKER``: the worker process kills itself (SIGKILL) the first time
-    (when MARKER does not exist yet). ``oserror:i,j,k,d,q``: writing that system
-    fails with ENOSPC ("No space left on device"). Unset in normal use.
+    ``kill-once:MARKER``: the worker process kills itself (SIGKILL) the first time it is
+    about to write a system (when MARKER does not exist yet). ``oserror:i,j,k,d,q``:
+    writing that system fails with ENOSPC ("No space left on device").
+    ``part-error:i,j,k,d``: every part of that bridge's speeds (a split bridge, at the end
+    of a run on several workers) fails. Unset in normal use.
     """
     spec = os.environ.get("RAILBRIDGE_FAULT_INJECT", "")
     if not spec:
         return
     kind, _, arg = spec.partition(":")
-    if kind == "kill-once":
+    if kind == "kill-once" and not part:
         marker = Path(arg)
         if not marker.exists():
             marker.write_text(str(os.getpid()))
             os.kill(os.getpid(), 9)
-    elif kind == "oserror" and tuple(int(x) for x in arg.split(",")) == tuple(idx):
+    elif kind == "oserror" and not part and tuple(int(x) for x in arg.split(",")) == tuple(idx):
         import errno
 
         raise OSError(errno.ENOSPC, "No space left on device (injected)")
+    elif kind == "part-error" and part and tuple(int(x) for x in arg.split(",")) == tuple(idx):
+        raise RuntimeError("a part of a bridge's speeds failed (injected)")
 
 
 def _fsync_tree(path: Path) -> None:
@@ -268,6 +333,7 @@ def run_study(
 
 def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     require("dask.distributed", "study", "running a study")
+    import dask.config
     from dask.distributed import Client, LocalCluster, as_completed
 
     creating = None
@@ -292,9 +358,11 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             )
     table: dict[tuple[int, ...], System] = {s.index: s for s in systems(spec)}
     todo = list(table) if creating is not None else pending(path)
-    # Longest first (cost ~ steps ~ first frequency x mode count^2): keeps the workers
-    # evenly loaded to the end. Results do not depend on the order.
-    todo.sort(key=lambda i: (-table[i].frequency, i))
+    # Longest first (by the time model of estimate_cost): keeps the workers evenly loaded
+    # to the end. Results do not depend on the order.
+    train = get_train(spec.train)
+    cost = {b: _bridge_seconds(spec, table[(*b, 0)], train) for b in {i[:4] for i in todo}}
+    todo.sort(key=lambda i: (-cost[i[:4]], i))
     total = spec.n_systems
     per = spec.task_systems if task_systems is None else task_systems
     # A task is ``per`` bridges, each with all its pending rail qualities (run together).
@@ -303,7 +371,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
         bridges.setdefault(idx[:4], []).append(idx)
     families = list(bridges.values())
     groups = [list(itertools.chain(*families[k : k + per])) for k in range(0, len(families), per)]
-    stats = {"systems": total, "already_done": total - len(todo), "tasks": len(groups)}
+    stats = {"systems": total, "already_done": total - len(todo), "tasks": 0}
     t0 = time.perf_counter()
     if groups:
         cluster = client = None
@@ -313,9 +381,14 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     client = Client(scheduler)
                 else:
                     n = workers or os.cpu_count() or 1
-                    cluster = LocalCluster(
-                        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
-                    )
+                    # Without a dashboard nobody reads the workers' statistical profiler, which
+                    # samples the task thread's stack every 10 ms (Dask's default) and takes the
+                    # interpreter from it: on two busy cores the run scaled 1.78x with it and
+                    # 1.84x without (medians of 6 pairs, benchmarks/bench_study.py's cluster).
+                    with dask.config.set({"distributed.worker.profile.enabled": False}):
+                        cluster = LocalCluster(
+                            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+                        )
                     client = Client(cluster)
                     client.run(_prepare_worker)
             finally:
@@ -323,9 +396,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     creating.result()  # the store's own errors surface here
             stats["cluster_seconds"] = time.perf_counter() - t0
             spec_json = spec.to_json()
-            n_run = len(client.nthreads()) or 1
-            queue = collections.deque(enumerate(groups))
+            jobs = _jobs(groups, len(client.nthreads()) or 1, spec.speeds)
             running: dict = {}
+            split: dict[tuple[int, ...], dict] = {}  # a split bridge's pending systems and parts
+            given_up: set[tuple[int, ...]] = set()  # split bridges with a failed part
             finished = as_completed()
 
             def submit_free() -> None:
@@ -336,31 +410,61 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                 # With nothing running, one task goes out even to a cluster with no
                 # workers yet (an external scheduler), so the loop below has one to wait on.
                 free = sum(client.nthreads().values()) - len(running)
-                for _ in range(min(max(free, 1 if not running else 0), len(queue))):
-                    k, g = queue.popleft()
-                    # The last n_run tasks end the study, alone: let each use n_run threads.
-                    threads = n_run if k >= len(groups) - n_run else 1
-                    args = (str(path), spec_json, [list(i) for i in g], threads)
-                    fut = client.submit(_write_task, *args, pure=False, retries=2)
-                    running[fut] = g
+                wanted = max(free, 1 if not running else 0)
+                while jobs and wanted > 0:
+                    job = jobs.popleft()
+                    if job.speeds is not None and job.systems[0][:4] in given_up:
+                        continue  # a part of a bridge with a failed part: not run
+                    wanted -= 1
+                    if job.speeds is None:
+                        args = (str(path), spec_json, [list(i) for i in job.systems], job.parts)
+                        fut = client.submit(_write_task, *args, pure=False, retries=2)
+                    else:
+                        bridge = job.systems[0][:4]
+                        split.setdefault(bridge, {"systems": job.systems, "parts": {}})
+                        args = (spec_json, bridge, job.speeds)
+                        fut = client.submit(_speeds_task, *args, pure=False, retries=2)
+                    running[fut] = job
                     finished.add(fut)
+                    stats["tasks"] += 1
 
             submit_free()
             done = total - len(todo)
             failed: list[tuple[int, ...]] = []
             for fut in finished:
-                group = running.pop(fut)
+                job = running.pop(fut)
+                bridge = job.systems[0][:4]
+                # A write ends its systems; a part of a split bridge whose other part failed
+                # has nothing left to do (the bridge's systems are flagged failed already).
+                settled = job.speeds is None
                 try:
-                    done += len(fut.result())
+                    if job.speeds is None:
+                        done += len(fut.result())
+                    elif bridge in split:
+                        fut.result()
+                        parts = split[bridge]["parts"]
+                        parts[job.speeds[0]] = fut
+                        if len(parts) == job.of:
+                            # All its speeds are in: each system is assembled and written on its
+                            # own, ahead of the queue (they end the study, in parallel).
+                            whole = split.pop(bridge)
+                            for idx in reversed(whole["systems"]):
+                                jobs.appendleft(_Job((idx,), None, list(whole["parts"].values()), 0))
                 except Exception as exc:  # noqa: BLE001 - record and go on with the others
                     # A task writes its systems one by one: those it finished stay done.
+                    if job.speeds is not None:
+                        group = split.pop(bridge)["systems"]
+                        given_up.add(bridge)
+                    else:
+                        group = job.systems
                     flags = open_store(path)["done"].values
                     lost = [tuple(i) for i in group if not flags[tuple(i)]]
                     done += len(group) - len(lost)
                     failed += lost
                     _mark_failed(path, lost)
                     stats.setdefault("errors", []).append(f"{type(exc).__name__}: {exc}")
-                if progress is not None:
+                    settled = True
+                if progress is not None and settled:
                     progress(done, total)
                 submit_free()
             stats["failed"] = len(failed)
@@ -375,6 +479,64 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     stats["workers"] = (workers or os.cpu_count() or 1) if not scheduler else None
     _mark_complete(path)
     return stats
+
+
+class _Job(NamedTuple):
+    """One Dask task of a run: a write (:func:`_write_task`) or a part of a split bridge's
+    speeds (:func:`_speeds_task`)."""
+
+    #: the systems the task writes; for a part, its bridge's pending systems
+    systems: tuple[tuple[int, ...], ...]
+    #: a part's speeds (indices into ``spec.speeds``); None for a write
+    speeds: list[int] | None
+    #: a split bridge's write: the futures of all its parts
+    parts: list | None
+    #: a part: the number of parts of its bridge
+    of: int
+
+
+def _jobs(
+    groups: list[list[tuple[int, ...]]], n_run: int, speeds: Sequence[float]
+) -> collections.deque[_Job]:
+    """A run's tasks in the order they go out.
+
+    Each group of bridges (longest first) is one write task, except the last ``n_run``
+    groups, which end the study with fewer tasks than threads: each of their bridges is
+    split into ``n_run`` parts by speed, integrated in parallel, and its systems written
+    when all its parts are in. A part holds every ``n_run``-th speed in speed order, so the
+    parts of a bridge cost about the same.
+    """
+    jobs: collections.deque[_Job] = collections.deque()
+    parts = min(n_run, len(speeds))
+    by_speed = sorted(range(len(speeds)), key=lambda k: speeds[k])
+    for k, group in enumerate(groups):
+        if parts < 2 or k < len(groups) - n_run:
+            jobs.append(_Job(tuple(group), None, None, 0))
+            continue
+        for bridge in dict.fromkeys(i[:4] for i in group):
+            members = tuple(i for i in group if i[:4] == bridge)
+            for j in range(parts):
+                jobs.append(_Job(members, sorted(by_speed[j::parts]), None, parts))
+    return jobs
+
+
+def _bridge_seconds(spec: StudySpec, system: System, train: Train) -> float:
+    """Estimated seconds of one bridge's run (:func:`railbridge.simulate.estimate_cost`) with
+    the study's train: the order of a run's tasks."""
+    return estimate_cost(
+        system.bridge(spec.modes),
+        train,
+        spec.speeds,
+        spec.profiles * len(spec.qualities),
+        harmonics=spec.harmonics,
+        shortest_wavelength=spec.wavelengths[0],
+        steps_per_period=spec.steps_per_period,
+        integrator=spec.integrator,
+        model=spec.model,
+        approach=spec.approach,
+        free_vibration=spec.free_vibration,
+        workers=1,
+    )["seconds"]
 
 
 class _HeartbeatAtCloseFilter(logging.Filter):

@@ -143,6 +143,12 @@ def _template(spec: StudySpec) -> xr.Dataset:
     data["task_seconds"] = (g, da.full(shape, np.nan, chunks=chunks1))
     units = {"deflection": "m", "acceleration": "m/s^2"}
     ds = xr.Dataset(data, coords=_coords(spec))
+    # One Zarr chunk per system's region (what a task writes), from a template of one Dask
+    # chunk per variable: creating the paper's store built a graph of a task per region
+    # and variable (42 000) that was never computed, 7.9 s of its 8 s.
+    for name, var in ds.data_vars.items():
+        var.encoding["chunks"] = tuple(c[0] for c in var.chunks)
+        ds[name] = var.chunk(-1)
     for name in map(str, ds.data_vars):
         for q, u in units.items():
             if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls", "required")):
