@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
@@ -113,6 +114,68 @@ def test_tasks_go_out_only_to_free_threads(tmp_path):
         stats = run_study(spec, tmp_path / "s.zarr", scheduler=cluster.scheduler_address, task_systems=1)
     assert stats["failed"] == 0 and stats["tasks"] == seen.started == 10
     assert seen.most == 1
+
+
+def test_the_first_tasks_compute_while_the_store_is_created(tmp_path, monkeypatch):
+    """The store is created in the running process while the first tasks compute (they
+    wait for it before writing): here its creation waits until the scheduler has a task
+    processing, which would never happen if tasks went out only after it."""
+    from dask.distributed import LocalCluster
+    from distributed.diagnostics.plugin import SchedulerPlugin
+
+    import railbridge.study.runner as runner_mod
+
+    class Started(SchedulerPlugin):
+        def __init__(self):
+            self.processing = threading.Event()
+
+        def transition(self, key, start, finish, *args, **kwargs):
+            if finish == "processing":
+                self.processing.set()
+
+    real = runner_mod.create_store
+
+    def create_after_a_task_started(spec, path):
+        assert seen.processing.wait(120), "no task went out before the store was created"
+        real(spec, path)
+
+    monkeypatch.setattr(runner_mod, "create_store", create_after_a_task_started)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        seen = Started()
+        cluster.scheduler.add_plugin(seen)
+        stats = run_study(TINY, tmp_path / "s.zarr", scheduler=cluster.scheduler_address)
+    assert stats["failed"] == 0 and int(_load(tmp_path / "s.zarr").done.sum()) == TINY.n_systems
+
+
+def test_a_store_that_cannot_be_created_stops_the_run_and_frees_the_workers(tmp_path, monkeypatch):
+    """Creation fails (here: a disk error) while the first tasks compute: the run raises
+    the error, leaves neither a store nor a half-written one, and the tasks it sent out give
+    up waiting for the store, so the same workers run the next study."""
+    import errno
+
+    from dask.distributed import LocalCluster
+
+    import railbridge.study.runner as runner_mod
+    from railbridge.study.store import creating_path
+
+    real = runner_mod.create_store
+
+    def disk_full(spec, path):
+        time.sleep(1.0)
+        raise OSError(errno.ENOSPC, "No space left on device (injected)")
+
+    store = tmp_path / "s.zarr"
+    # A run killed while creating its store left this; the next run clears it.
+    (creating_path(store, 12345) / "stale").mkdir(parents=True)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        monkeypatch.setattr(runner_mod, "create_store", disk_full)
+        with pytest.raises(OSError, match="No space left"):
+            run_study(TINY, store, scheduler=cluster.scheduler_address)
+        assert not store.exists() and not list(tmp_path.glob(".s.zarr.creating-*"))
+        monkeypatch.setattr(runner_mod, "create_store", real)
+        t0 = time.monotonic()
+        stats = run_study(TINY, tmp_path / "next.zarr", scheduler=cluster.scheduler_address)
+    assert stats["failed"] == 0 and time.monotonic() - t0 < 300  # not the 600 s wait's timeout
 
 
 def test_a_system_run_here_is_its_store_region_bit_for_bit(tmp_path):

@@ -17,6 +17,7 @@ import itertools
 import json
 import logging
 import os
+import shutil
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -47,6 +48,7 @@ from .store import (
     NOT_ESTIMABLE,
     WARNING_CHARS,
     create_store,
+    creating_path,
     open_store,
     store_spec,
 )
@@ -192,6 +194,7 @@ def _write_task(
             results = {i[4]: _region(spec, _quality(spec, ds, i[4])) for i in todo}
             # The bridge's integration is shared by its qualities; each writes its own statistics.
             seconds = sum(s for _, s in parts) / nq + (time.perf_counter() - t0) / len(todo)
+        _wait_for_store(path)
         for idx in todo:
             _inject_fault(idx)
             _write_region(path, spec, idx, results[idx[4]], seconds)
@@ -209,6 +212,25 @@ def _speeds_task(spec_json: str, bridge_index: tuple[int, ...], speeds: list[int
     # Its warnings are the whole speed set's, issued once by the task that assembles them.
     peaks = integrate_speeds(_bridge_simulation(spec, system, warn=False), speeds, workers=1)
     return peaks, time.perf_counter() - t0
+
+
+def _wait_for_store(path: str, timeout: float = 600.0) -> None:
+    """Wait until the store exists: a run's first tasks start while it is being created
+    (:func:`railbridge.study.store.create_store` writes it beside ``path`` and moves it
+    into place whole). Gives up when neither the store nor one being created has been
+    there for 5 s (its creation failed and the run stopped) or after ``timeout`` [s]."""
+    store = Path(path)
+    pattern = creating_path(store, "*").name
+    start = missing = time.monotonic()
+    while not store.is_dir():
+        now = time.monotonic()
+        if any(store.parent.glob(pattern)):
+            missing = now
+        elif now - missing > 5.0:
+            raise RuntimeError(f"{path}: the study store was not created (its run stopped)")
+        if now - start > timeout:
+            raise TimeoutError(f"{path}: the study store did not appear within {timeout:g} s")
+        time.sleep(0.05)
 
 
 def _write_region(path: str, spec: StudySpec, idx: tuple[int, ...], res: xr.Dataset, seconds: float) -> None:
@@ -337,9 +359,12 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
     from dask.distributed import Client, LocalCluster, as_completed
 
     creating = None
+    # A store being created when its run was killed; under the lock none is in flight.
+    for leftover in path.parent.glob(creating_path(path, "*").name):
+        shutil.rmtree(leftover, ignore_errors=True)
     if not path.exists():
-        # Written while the cluster starts (the two are independent); no task is
-        # submitted before it is done.
+        # Written while the cluster starts and the first tasks compute: it appears whole
+        # (create_store), and a task waits for it before it writes (_wait_for_store).
         creator = ThreadPoolExecutor(1)
         creating = creator.submit(create_store, spec, path)
         creator.shutdown(wait=False)
@@ -391,9 +416,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                         )
                     client = Client(cluster)
                     client.run(_prepare_worker)
-            finally:
+            except BaseException:
                 if creating is not None:
-                    creating.result()  # the store's own errors surface here
+                    creating.result()  # the store's own errors first
+                raise
             stats["cluster_seconds"] = time.perf_counter() - t0
             spec_json = spec.to_json()
             jobs = _jobs(groups, len(client.nthreads()) or 1, spec.speeds)
@@ -429,6 +455,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     stats["tasks"] += 1
 
             submit_free()
+            if creating is not None:
+                # The store's own errors surface here; the tasks out are cancelled with
+                # the cluster (or left to their wait's timeout on an external one).
+                creating.result()
             done = total - len(todo)
             failed: list[tuple[int, ...]] = []
             for fut in finished:

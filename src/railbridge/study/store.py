@@ -10,6 +10,8 @@ anything that is not an intact study store of format :data:`STORE_FORMAT`.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import warnings
 from pathlib import Path
 from typing import Any
@@ -178,10 +180,29 @@ def _template(spec: StudySpec) -> xr.Dataset:
 
 
 def create_store(spec: StudySpec, path: str | Path) -> None:
-    """Create an empty store (all regions not done) for a study."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        _template(spec).to_zarr(path, mode="w-", compute=False, consolidated=False, zarr_format=2)
+    """Create an empty store (all regions not done) for a study.
+
+    The store appears whole: it is written beside ``path`` (:func:`creating_path`) and
+    renamed into place, so a store that exists is complete. A run's first tasks start
+    while it is being created and wait for it before they write.
+    """
+    path = Path(path)
+    tmp = creating_path(path)
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            _template(spec).to_zarr(tmp, mode="w-", compute=False, consolidated=False, zarr_format=2)
+        tmp.rename(path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def creating_path(path: Path, pid: int | str | None = None) -> Path:
+    """Where :func:`create_store` writes a store before moving it to ``path``: a hidden
+    sibling named for the creating process (``pid="*"``: the pattern of every such name)."""
+    return path.with_name(f".{path.name}.creating-{os.getpid() if pid is None else pid}")
 
 
 def open_store(path: str | Path) -> xr.Dataset:
