@@ -12,15 +12,25 @@ Prints:
   ``scheduler=``, after one untimed study on it), which separates how the study's own work
   scales from the fixed cost of starting and stopping a LocalCluster.
 
+With ``--compare REV`` it only measures the `quick` preset's scaling, fresh and on a running
+cluster, for this checkout and a git worktree of REV, in child processes run in turns
+(``--rounds`` of them), and prints the median of the per-pair ratios of each: a same-hour
+comparison on a noisy host.
+
 Usage: python benchmarks/bench_study.py [--repeats 3] [--skip-plan] [--skip-system] [--skip-quick]
+       python benchmarks/bench_study.py --compare REV [--rounds 3] [--repeats 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -113,7 +123,16 @@ def main() -> None:
     ap.add_argument(
         "--convergence-systems", action="store_true", help="also measure the convergence preset's systems"
     )
+    ap.add_argument("--compare", help="a git revision whose quick-preset scaling to measure in turns")
+    ap.add_argument("--rounds", type=int, default=3, help="turns of each tree with --compare")
+    ap.add_argument("--scaling-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.scaling_child:
+        print("RESULT", json.dumps(scaling_pairs(args.repeats)))
+        return
+    if args.compare:
+        compare(args.compare, args.rounds, args.repeats)
+        return
 
     paper, convergence = preset("paper"), preset("convergence")
     projections = {}
@@ -235,6 +254,79 @@ def running_cluster(spec, repeats: int) -> None:
         f"quick preset on a running cluster: 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
         f"(medians of {repeats}); speed-up {m1 / m2:.2f}x"
     )
+
+
+def scaling_pairs(repeats: int) -> dict[str, list[float]]:
+    """1- and 2-worker walls of the quick preset, in pairs: ``run_study`` on a fresh
+    LocalCluster, and on running clusters (after one untimed study on each)."""
+    from dask.distributed import LocalCluster
+
+    quick = preset("quick")
+    out: dict[str, list[float]] = {"fresh1": [], "fresh2": [], "running1": [], "running2": []}
+
+    def timed(**kw) -> float:
+        d = Path(tempfile.mkdtemp())
+        try:
+            t0 = time.perf_counter()
+            run_study(quick, d / "q.zarr", **kw)
+            return time.perf_counter() - t0
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+    for _ in range(repeats):
+        for w in (1, 2):
+            out[f"fresh{w}"].append(timed(workers=w))
+    clusters = {
+        w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None)
+        for w in (1, 2)
+    }
+    try:
+        for k in range(repeats + 1):
+            for w, cluster in clusters.items():
+                t = timed(scheduler=cluster.scheduler_address)
+                if k:
+                    out[f"running{w}"].append(t)
+    finally:
+        for cluster in clusters.values():
+            cluster.close()
+    return out
+
+
+def compare(rev: str, rounds: int, repeats: int) -> None:
+    """This checkout's quick-preset scaling against revision ``rev``'s, in turns."""
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp())
+    other = tmp / "other"
+    subprocess.run(["git", "-C", str(root), "worktree", "add", "-q", "--detach", str(other), rev], check=True)
+    trees = {"this checkout": root / "src", rev: other / "src"}
+    pairs: dict[str, dict[str, list[float]]] = {name: {} for name in trees}
+    try:
+        for r in range(rounds):
+            for name, src in trees.items():
+                env = {**os.environ, "PYTHONPATH": str(src)}
+                cmd = [sys.executable, __file__, "--scaling-child", "--repeats", str(repeats)]
+                res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+                got = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("RESULT"))[7:])
+                for key, walls in got.items():
+                    pairs[name].setdefault(key, []).extend(walls)
+                ratios = {
+                    kind: [round(a / b, 2) for a, b in zip(got[f"{kind}1"], got[f"{kind}2"], strict=True)]
+                    for kind in ("fresh", "running")
+                }
+                print(f"round {r + 1}, {name}: 1 -> 2 workers {ratios}", flush=True)
+    finally:
+        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(other)])
+        shutil.rmtree(tmp, ignore_errors=True)
+    for name, got in pairs.items():
+        cells = []
+        for kind in ("fresh", "running"):
+            one, two = got[f"{kind}1"], got[f"{kind}2"]
+            ratio = statistics.median(a / b for a, b in zip(one, two, strict=True))
+            cells.append(
+                f"{kind} cluster {statistics.median(one):.1f} -> {statistics.median(two):.1f} s, "
+                f"median of {len(one)} pair ratios {ratio:.2f}x"
+            )
+        print(f"quick preset, {name}: " + "; ".join(cells))
 
 
 if __name__ == "__main__":
