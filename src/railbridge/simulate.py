@@ -622,7 +622,7 @@ def integration_batches(profiles: Profiles, batch: int = 256, backend: str = "nu
     return [Batch(b, k == 0, None, None) for k, b in enumerate(_batches(profiles, batch))]
 
 
-def _gather_superposed(results: list[PeakResult], plans: list[Batch], n_prof: int) -> PeakResult:
+def _gather_superposed(results: list[PeakResult], plans: Sequence[Batch], n_prof: int) -> PeakResult:
     """One result with the reference in column 0 and every profile in its own order."""
     out = empty_peaks(n_prof + 1)
     for r, c in zip(results, plans, strict=True):

@@ -23,7 +23,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import xarray as xr
@@ -442,14 +442,17 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     if job.speeds is not None and job.systems[0][:4] in given_up:
                         continue  # a part of a bridge with a failed part: not run
                     wanted -= 1
+                    fut: Any  # a Dask Future of either task
                     if job.speeds is None:
-                        args = (str(path), spec_json, [list(i) for i in job.systems], job.parts)
-                        fut = client.submit(_write_task, *args, pure=False, retries=2)
+                        systems_ = [list(i) for i in job.systems]
+                        fut = client.submit(
+                            _write_task, str(path), spec_json, systems_, job.parts, pure=False, retries=2
+                        )
                     else:
                         bridge = job.systems[0][:4]
                         split.setdefault(bridge, {"systems": job.systems, "parts": {}})
-                        args = (spec_json, bridge, job.speeds)
-                        fut = client.submit(_speeds_task, *args, pure=False, retries=2)
+                        part = (spec_json, bridge, job.speeds)
+                        fut = client.submit(_speeds_task, *part, pure=False, retries=2)
                     running[fut] = job
                     finished.add(fut)
                     stats["tasks"] += 1

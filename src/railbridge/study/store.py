@@ -148,7 +148,9 @@ def _template(spec: StudySpec) -> xr.Dataset:
     # One Zarr chunk per system's region (what a task writes), from a template of one Dask
     # chunk per variable: creating the paper's store built a graph of a task per region
     # and variable (42 000) that was never computed, 7.9 s of its 8 s.
-    for name, var in ds.data_vars.items():
+    for name in map(str, ds.data_vars):
+        var = ds[name]
+        assert var.chunks is not None  # built from Dask arrays above
         var.encoding["chunks"] = tuple(c[0] for c in var.chunks)
         ds[name] = var.chunk(-1)
     for name in map(str, ds.data_vars):
