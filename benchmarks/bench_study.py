@@ -300,12 +300,19 @@ def compare(rev: str, rounds: int, repeats: int) -> None:
     subprocess.run(["git", "-C", str(root), "worktree", "add", "-q", "--detach", str(other), rev], check=True)
     trees = {"this checkout": root / "src", rev: other / "src"}
     pairs: dict[str, dict[str, list[float]]] = {name: {} for name in trees}
+
+    def child(src: Path, n: int) -> subprocess.CompletedProcess:
+        env = {**os.environ, "PYTHONPATH": str(src)}
+        cmd = [sys.executable, __file__, "--scaling-child", "--repeats", str(n)]
+        return subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+
     try:
+        # A new worktree's numba cache is empty: its first study would compile the kernel.
+        for src in trees.values():
+            child(src, 0)
         for r in range(rounds):
             for name, src in trees.items():
-                env = {**os.environ, "PYTHONPATH": str(src)}
-                cmd = [sys.executable, __file__, "--scaling-child", "--repeats", str(repeats)]
-                res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+                res = child(src, repeats)
                 got = json.loads(next(x for x in res.stdout.splitlines() if x.startswith("RESULT"))[7:])
                 for key, walls in got.items():
                     pairs[name].setdefault(key, []).extend(walls)

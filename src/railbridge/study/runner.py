@@ -408,8 +408,9 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     n = workers or os.cpu_count() or 1
                     # Without a dashboard nobody reads the workers' statistical profiler, which
                     # samples the task thread's stack every 10 ms (Dask's default) and takes the
-                    # interpreter from it: on two busy cores the run scaled 1.78x with it and
-                    # 1.84x without (medians of 6 pairs, benchmarks/bench_study.py's cluster).
+                    # interpreter from it: a running cluster scaled 1.78x with it and 1.84x
+                    # without in one noisy hour, 1.82x and 1.83x in a quiet one (medians of 6
+                    # pairs): a small cost, but one for nothing.
                     with dask.config.set({"distributed.worker.profile.enabled": False}):
                         cluster = LocalCluster(
                             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
