@@ -513,6 +513,48 @@ def test_plan_terms():
     assert p["projected_seconds"] == pytest.approx(core * 1.02, rel=1e-9)
 
 
+def test_the_plan_calibrates_with_one_blas_thread_as_the_workers_run():
+    """A study's Dask workers run with one BLAS thread; the plan's calibration must too. With
+    the process's two, OpenBLAS's spinning threads took the cores from the other calibration
+    thread and the paper preset's plan came out 1.2x too long. Run in a fresh interpreter
+    with two BLAS threads, where scipy's own OpenBLAS is not loaded until the plan needs it
+    (threadpoolctl limits only the libraries already loaded)."""
+    code = textwrap.dedent("""
+        import sys
+        from threadpoolctl import threadpool_info
+        import railbridge.kernel as kernel
+        import railbridge.study.planning as planning
+        from railbridge.study import plan, preset
+
+        def blas():
+            return {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+        seen = []
+        def spy(fn):
+            def wrapped(*a, **k):
+                seen.append(blas())
+                return fn(*a, **k)
+            return wrapped
+        kernel.integrate = spy(kernel.integrate)
+        planning._statistics_seconds = spy(planning._statistics_seconds)
+        print("scipy.linalg before:", "scipy.linalg" in sys.modules)
+        plan(preset("quick"), workers=2)
+        after = blas()
+        print("calls:", len(seen), "libraries:", max(len(s) for s in seen))
+        print("threads during:", sorted({n for s in seen for n in s.values()}))
+        print("threads after:", sorted(set(after.values())))
+    """)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2", "OMP_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    lines = dict(line.split(": ", 1) for line in out.stdout.splitlines())
+    assert lines["scipy.linalg before"] == "False"
+    calls, libraries = (int(w) for w in lines["calls"].split()[::2])
+    assert calls > 3 and libraries == 2  # numpy's and scipy's OpenBLAS, both seen
+    assert lines["threads during"] == "[1]"
+    assert lines["threads after"] == "[2]"  # the caller's limits are given back
+
+
 def test_shared_phases_in_files_and_old_stores(tmp_path):
     """Studies share the phases across qualities by default; a study file can turn it off,
     and a spec written before the option existed (no key) reads as independent phases."""

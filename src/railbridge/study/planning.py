@@ -47,8 +47,22 @@ def plan(
     (longest span, lowest frequency) and one of the middle span, at three speeds with the
     study's profile count, with every worker busy at once as in the study: on a machine whose cores share
     memory bandwidth a kernel runs slower when its neighbours run too. Each system's
-    statistics are timed too (:func:`_statistics_seconds`).
+    statistics are timed too (:func:`_statistics_seconds`). All of it runs with one BLAS
+    thread, as a study's workers do.
     """
+    # OpenBLAS's own threads, which spin after each call, took the cores from the other
+    # calibration thread: with the process's two, the paper preset's calibration measured
+    # 57e3 steps/s for its middle system where a study's one-BLAS-thread workers run it at
+    # 71-73e3, and the plan came out 1.2x too long. threadpoolctl limits the libraries
+    # loaded when the limit is set: scipy.linalg's own OpenBLAS is imported first.
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _plan(spec, calibration_speeds, workers)
+
+
+def _plan(spec: StudySpec, calibration_speeds: Sequence[float], workers: int | None) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
     sy = systems(spec)
