@@ -422,6 +422,19 @@ def test_plausibility_warnings(tmp_path, config, needle):
     assert code == 0 and needle in text, text
 
 
+def test_check_prints_its_warnings_to_standard_error_as_run_does(tmp_path):
+    # Through the entry point: the verdict alone on standard output, the warnings (with
+    # their brackets and units intact) on standard error, for check and run alike.
+    (tmp_path / "c.toml").write_text("[bridge]\ndamping = 0.2\n[analysis]\nspeeds = [50, 60]\nprofiles = 2\n")
+    exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
+    for cmd in ("check", "run"):
+        args = [exe, cmd, str(tmp_path / "c.toml"), *(["-o", str(tmp_path / "o")] if cmd == "run" else [])]
+        out = subprocess.run(args, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        assert "damping ratio" in out.stderr and "warning:" not in out.stdout, cmd
+    assert out.stdout.strip()  # run's table and where it wrote
+
+
 def test_plausibility_warnings_are_stored_with_the_results(tmp_path):
     (tmp_path / "c.toml").write_text(
         "[bridge]\ndamping = 0.15\n[analysis]\nspeeds = [50, 60]\nprofiles = 2\n"

@@ -1158,8 +1158,9 @@ def check(config: Annotated[Path | None, typer.Argument(help="Run configuration 
                 warnings.warn(note, UserWarning, stacklevel=1)
         except InputError as exc:
             _fail(str(exc.keyed(CONFIG_KEYS).located(config)))
+    # On standard error, as ``run`` prints them: standard output is the verdict alone.
     for note in _warn_lines(caught):
-        console.print(f"warning: {note}", highlight=False)
+        err_console.print(f"warning: {escape(note)}", highlight=False, soft_wrap=True)
     console.print(f"{config or 'default configuration'}: ok (estimated {_estimate_text(cost)})")
 
 
