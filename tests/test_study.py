@@ -570,6 +570,34 @@ def test_shared_phases_in_files_and_old_stores(tmp_path):
     assert StudySpec.from_json(TINY.to_json()) == TINY
 
 
+def test_a_restarted_worker_is_prepared_too():
+    """The workers' set-up is a plugin of the scheduler, so a worker the nanny starts again
+    (after a crash or a kill) runs it as well: ``Client.run`` reached only those present."""
+    from dask.distributed import Client, LocalCluster
+
+    from railbridge.study.workers import PrepareWorker
+
+    def state():
+        import logging
+        import os
+        import sys
+
+        filters = logging.getLogger("distributed.worker").filters
+        return os.getpid(), [type(f).__name__ for f in filters], "railbridge.kernel" in sys.modules
+
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        client.register_plugin(PrepareWorker())
+        (pid, filters, kernel), *_ = client.run(state).values()
+        assert "_HeartbeatAtCloseFilter" in filters and kernel
+        client.restart()
+        (new_pid, filters, kernel), *_ = client.run(state).values()
+        assert new_pid != pid
+        assert "_HeartbeatAtCloseFilter" in filters and kernel
+
+
 def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
     """What ``run_study`` runs in each worker of its own LocalCluster, here in a fresh
     interpreter: other worker errors still print; Dask's close-race heartbeat error

@@ -416,7 +416,9 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
                         )
                     client = Client(cluster)
-                    client.run(_prepare_worker)
+                    from .workers import PrepareWorker
+
+                    client.register_plugin(PrepareWorker())
             except BaseException:
                 if creating is not None:
                     creating.result()  # the store's own errors first
@@ -587,7 +589,8 @@ class _HeartbeatAtCloseFilter(logging.Filter):
 
 
 def _prepare_worker() -> None:
-    """Set up a worker of the LocalCluster a study starts (run in each worker).
+    """Set up a worker of the LocalCluster a study starts (run in each worker as it starts,
+    one the nanny restarts included, by :class:`railbridge.study.workers.PrepareWorker`).
 
     Closing the cluster waited ~0.5 s for each worker's exit, in the interpreter's garbage
     collections at shutdown (measured): these workers have flushed all they wrote by then,
