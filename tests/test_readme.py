@@ -47,4 +47,7 @@ def test_reproduction_study_files_are_the_presets_with_fewer_profiles():
         spec = load_study(docs / f"{name}.toml")
         assert spec.profiles == profiles and spec.name == name
         expected = dataclasses.replace(preset(base), name=name, profiles=profiles, shared_phases=False)
-        assert spec == expected
+        assert dataclasses.replace(spec, description=expected.description) == expected
+        # Its description says what the file changed, then the preset's own.
+        changes = f"the {base} preset with shared_phases = False, profiles = {profiles}; the preset: "
+        assert spec.description == changes + expected.description

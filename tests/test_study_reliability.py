@@ -383,6 +383,14 @@ def test_resume_with_a_different_spec_is_refused(store, change):
     assert not study._lock_path(store).exists()
 
 
+def test_a_store_resumes_under_a_reworded_description(store):
+    # The description is words about the study, not the study: a study file that changes
+    # a preset describes the change, and stores written before it still resume.
+    stats = run_study(dataclasses.replace(SPEC, description="reworded"), store, workers=1)
+    assert stats["already_done"] == stats["systems"]
+    assert store_spec(store).description == SPEC.description  # the store keeps its own
+
+
 # --------------------------------------------------------------------------------------
 # 4. task_systems and profiles
 

@@ -585,7 +585,19 @@ class StudyConfig(_Strict):
             if key not in ("task_systems", "store_peaks"):
                 raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
             upd[key] = val
-        return dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
+        spec = dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
+        if self.preset and not self.description:
+            # The preset's own description counts the preset's grid: say what this file changed.
+            changed = [
+                f"{f.name} = {getattr(spec, f.name)!r}"
+                for f in dataclasses.fields(spec)
+                if f.name not in ("name", "description", "task_systems")
+                and getattr(spec, f.name) != getattr(base, f.name)
+            ]
+            if changed:
+                text = f"the {self.preset} preset with {', '.join(changed)}; the preset: {base.description}"
+                spec = dataclasses.replace(spec, description=text)
+        return spec
 
 
 #: StudySpec's fields -> a study file's keys, for messages (InputError.keyed).

@@ -374,8 +374,12 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
         for leftover in path.rglob("*.partial"):
             leftover.unlink(missing_ok=True)
         stored = store_spec(path)  # a StoreError if it is not a study store or is damaged
-        if stored.to_json() != spec.to_json():
-            a, b = json.loads(stored.to_json()), json.loads(spec.to_json())
+        # The description is words, not the study: a store resumes under a reworded one
+        # (a study file's description of what it changes from its preset).
+        a, b = json.loads(stored.to_json()), json.loads(spec.to_json())
+        for d in (a, b):
+            d.pop("description", None)
+        if a != b:
             keys = ", ".join(f"{k} = {a[k]!r} there, {b[k]!r} here" for k in sorted(a) if a[k] != b.get(k))
             raise ValueError(
                 f"{path}: the store holds a different study ('{stored.name}': {keys}); "
