@@ -224,10 +224,21 @@ def cli_scaling(repeats: int) -> None:
     )
 
 
-def running_cluster(spec, repeats: int) -> None:
-    """The study on a cluster that is already up and has run one study (imports and the
-    kernel's cache loaded), as on a shared cluster; 1 and 2 workers interleaved. Both
-    clusters stay up throughout: the idle one's workers only send heartbeats."""
+def _timed_study(spec, **kw) -> float:
+    """Wall time of one ``run_study`` into a fresh temporary store [s]."""
+    d = Path(tempfile.mkdtemp())
+    try:
+        t0 = time.perf_counter()
+        run_study(spec, d / "q.zarr", **kw)
+        return time.perf_counter() - t0
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def _running_walls(spec, repeats: int) -> dict[int, list[float]]:
+    """1- and 2-worker walls of ``spec`` on clusters that are already up and have run one
+    untimed study each (imports and the kernel's cache loaded), interleaved. Both clusters
+    stay up throughout: the idle one's workers only send heartbeats."""
     from dask.distributed import LocalCluster
 
     walls: dict[int, list[float]] = {1: [], 2: []}
@@ -238,17 +249,18 @@ def running_cluster(spec, repeats: int) -> None:
     try:
         for k in range(repeats + 1):
             for w, cluster in clusters.items():
-                d = Path(tempfile.mkdtemp())
-                try:
-                    t0 = time.perf_counter()
-                    run_study(spec, d / "q.zarr", scheduler=cluster.scheduler_address)
-                    if k:  # the first study on a cluster warms it
-                        walls[w].append(time.perf_counter() - t0)
-                finally:
-                    shutil.rmtree(d, ignore_errors=True)
+                t = _timed_study(spec, scheduler=cluster.scheduler_address)
+                if k:  # the first study on a cluster warms it
+                    walls[w].append(t)
     finally:
         for cluster in clusters.values():
             cluster.close()
+    return walls
+
+
+def running_cluster(spec, repeats: int) -> None:
+    """The study on a cluster that is already up, as on a shared cluster (:func:`_running_walls`)."""
+    walls = _running_walls(spec, repeats)
     m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
     print(
         f"quick preset on a running cluster: 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
@@ -259,37 +271,13 @@ def running_cluster(spec, repeats: int) -> None:
 def scaling_pairs(repeats: int) -> dict[str, list[float]]:
     """1- and 2-worker walls of the quick preset, in pairs: ``run_study`` on a fresh
     LocalCluster, and on running clusters (after one untimed study on each)."""
-    from dask.distributed import LocalCluster
-
     quick = preset("quick")
-    out: dict[str, list[float]] = {"fresh1": [], "fresh2": [], "running1": [], "running2": []}
-
-    def timed(**kw) -> float:
-        d = Path(tempfile.mkdtemp())
-        try:
-            t0 = time.perf_counter()
-            run_study(quick, d / "q.zarr", **kw)
-            return time.perf_counter() - t0
-        finally:
-            shutil.rmtree(d, ignore_errors=True)
-
+    out: dict[str, list[float]] = {"fresh1": [], "fresh2": []}
     for _ in range(repeats):
         for w in (1, 2):
-            out[f"fresh{w}"].append(timed(workers=w))
-    clusters = {
-        w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None)
-        for w in (1, 2)
-    }
-    try:
-        for k in range(repeats + 1):
-            for w, cluster in clusters.items():
-                t = timed(scheduler=cluster.scheduler_address)
-                if k:
-                    out[f"running{w}"].append(t)
-    finally:
-        for cluster in clusters.values():
-            cluster.close()
-    return out
+            out[f"fresh{w}"].append(_timed_study(quick, workers=w))
+    running = _running_walls(quick, repeats)
+    return {**out, "running1": running[1], "running2": running[2]}
 
 
 def compare(rev: str, rounds: int, repeats: int) -> None:
