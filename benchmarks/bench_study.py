@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+import railbridge.study
 from railbridge.study import (
     format_seconds,
     plan,
@@ -47,6 +48,9 @@ from railbridge.study import (
     system_steps,
     systems,
 )
+
+# A tree of --compare from before WORKER_CONFIG runs its running clusters with Dask's defaults.
+WORKER_CONFIG = getattr(railbridge.study, "WORKER_CONFIG", {})
 
 
 def _warm() -> None:
@@ -238,14 +242,19 @@ def _timed_study(spec, **kw) -> float:
 def _running_walls(spec, repeats: int) -> dict[int, list[float]]:
     """1- and 2-worker walls of ``spec`` on clusters that are already up and have run one
     untimed study each (imports and the kernel's cache loaded), interleaved. Both clusters
-    stay up throughout: the idle one's workers only send heartbeats."""
+    stay up throughout: the idle one's workers only send heartbeats. They are started as
+    the README advises for a cluster of one's own (``WORKER_CONFIG``), which also keeps
+    Dask's ``MALLOC_TRIM_THRESHOLD_`` out of this process's environment (the nanny puts it
+    there, and every worker started later would inherit it)."""
+    import dask
     from dask.distributed import LocalCluster
 
     walls: dict[int, list[float]] = {1: [], 2: []}
-    clusters = {
-        w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None)
-        for w in (1, 2)
-    }
+    with dask.config.set(WORKER_CONFIG):
+        clusters = {
+            w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None)
+            for w in (1, 2)
+        }
     try:
         for k in range(repeats + 1):
             for w, cluster in clusters.items():

@@ -623,23 +623,70 @@ def test_study_workers_skip_the_exit_collection_and_the_close_race_error():
     assert "before: False False" in out.stdout and "after: True True" in out.stdout
 
 
-def test_the_workers_of_a_study_s_own_cluster_run_without_dask_s_profiler(tmp_path):
+def test_the_workers_of_a_study_s_own_cluster_run_without_dask_s_profiler_or_malloc_setting(
+    tmp_path, monkeypatch
+):
     """Asked from inside the run (its progress callback, through the client it made): every
-    worker of the LocalCluster a study starts has Dask's statistical profiler off. The
-    process running the study keeps its own Dask configuration."""
+    worker of the LocalCluster a study starts has Dask's statistical profiler off and
+    glibc's own malloc thresholds (no ``MALLOC_TRIM_THRESHOLD_``, which Dask's nanny sets
+    by default and which made a bridge 7-10 % slower). The process running the study keeps
+    its own Dask configuration."""
+    import os
+
     import dask
     from distributed import default_client
 
+    # A LocalCluster started with Dask's defaults (another test's) leaves the variable in
+    # this process's environment, which every later worker would inherit.
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     seen = []
+
+    def probe():
+        return dask.config.get("distributed.worker.profile.enabled"), os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
     def progress(done, total):
         if not seen:
-            seen.append(default_client().run(lambda: dask.config.get("distributed.worker.profile.enabled")))
+            seen.append(default_client().run(probe))
 
     spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
     run_study(spec, tmp_path / "s.zarr", workers=2, progress=progress)
-    assert len(seen[0]) == 2 and not any(seen[0].values())
+    assert list(seen[0].values()) == [(False, None)] * 2
     assert dask.config.get("distributed.worker.profile.enabled") is True
+    assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") == 65536
+
+
+def test_the_readme_s_dask_configuration_gives_workers_glibc_s_malloc(tmp_path):
+    """The README's YAML for a cluster of one's own, as written there, read from a Dask
+    configuration folder by a fresh interpreter: the workers of a LocalCluster it starts
+    with no other setting have no ``MALLOC_TRIM_THRESHOLD_``, where Dask's default gives
+    them 65536 (checked too, so the test sees the variable when it is there)."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (snippet,) = re.findall(r"```yaml\n(.*?MALLOC_TRIM_THRESHOLD_.*?)```", readme, re.S)
+    (tmp_path / "railbridge.yaml").write_text(snippet)
+    code = textwrap.dedent("""
+        import os
+        from dask.distributed import Client, LocalCluster
+        if __name__ == "__main__":
+            with LocalCluster(n_workers=1, processes=True, dashboard_address=None) as c, Client(c) as cl:
+                print("worker:", *cl.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_")).values())
+    """)
+    (tmp_path / "probe.py").write_text(code)
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    seen = {}
+    for name, folder in (("readme", tmp_path), ("dask default", tmp_path / "none")):
+        run = subprocess.run(
+            [sys.executable, str(tmp_path / "probe.py")],
+            env={**env, "DASK_CONFIG": str(folder)},
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=tmp_path,
+        )
+        seen[name] = re.search(r"worker: (\S+)", run.stdout).group(1)
+    assert seen == {"readme": "None", "dask default": "65536"}
 
 
 @pytest.mark.parametrize(

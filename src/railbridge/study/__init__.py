@@ -44,9 +44,9 @@ from .planning import format_seconds as format_seconds
 from .planning import plan
 from .planning import system_steps as system_steps
 from .presets import PRESETS, preset
+from .runner import WORKER_CONFIG, run_study, run_system
 from .runner import _write_task as _write_task
 from .runner import pending as pending
-from .runner import run_study, run_system
 from .spec import MIN_PROFILES, StudySpec, System, systems
 from .spec import damping_value as damping_value
 from .spec import frequency_values as frequency_values
@@ -70,6 +70,7 @@ __all__ = [
     "create_store",
     "run_system",
     "run_study",
+    "WORKER_CONFIG",
     "study_status",
     "plan",
     "STORE_FORMAT",

@@ -54,11 +54,29 @@ from .store import (
 )
 
 __all__ = [
+    "WORKER_CONFIG",
     "run_system",
     "run_bridge",
     "pending",
     "run_study",
 ]
+
+#: Dask settings of the LocalCluster a study starts; for a cluster of your own, start it
+#: under ``dask.config.set(WORKER_CONFIG)`` (a study does not change an external one's).
+#:
+#: - No statistical profiler: it samples the task thread's stack every 10 ms for a
+#:   dashboard this cluster does not have (a running cluster scaled 1.78x with it and
+#:   1.84x without in one noisy hour, 1.82x and 1.83x in a quiet one; medians of 6 pairs).
+#: - No ``MALLOC_TRIM_THRESHOLD_=65536``, which Dask's nanny gives its workers: set, it
+#:   turns off glibc's adaptive mmap threshold, so every NumPy temporary above 128 kB (the
+#:   profiles' chirp-z synthesis, the bootstrap's counts) is a fresh mapping whose pages
+#:   fault in on first touch. The quick preset's six bridges at 160 profiles computed in
+#:   16.3 s with glibc's default and 18.0 s with it (one process; one bridge: 5 000 and
+#:   140 000 page faults), and a one-worker study took 19.7 s against 21.2 s.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 
 
 def run_system(spec: StudySpec, system: System, workers: int = 1) -> xr.Dataset:
@@ -410,12 +428,7 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                     client = Client(scheduler)
                 else:
                     n = workers or os.cpu_count() or 1
-                    # Without a dashboard nobody reads the workers' statistical profiler, which
-                    # samples the task thread's stack every 10 ms (Dask's default) and takes the
-                    # interpreter from it: a running cluster scaled 1.78x with it and 1.84x
-                    # without in one noisy hour, 1.82x and 1.83x in a quiet one (medians of 6
-                    # pairs): a small cost, but one for nothing.
-                    with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    with dask.config.set(WORKER_CONFIG):
                         cluster = LocalCluster(
                             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
                         )
