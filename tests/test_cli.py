@@ -195,6 +195,11 @@ def test_bootstrap_and_fit_commands(small_run):
     res = runner.invoke(app, ["bootstrap", str(out), "--resamples", "300", "--quantity", "deflection"])
     assert res.exit_code == 0 and "sigma_f = " in res.output, res.output
     assert "sigma_f = 0.000 " not in res.output and "+ -" not in res.output, res.output
+    # A speed between the results' is read at the nearest, and the line says so.
+    nearest = "v = 70 m/s (the results' speed nearest the asked 72 m/s)"
+    for asked, said in (("72", nearest), ("70", "v = 70 m/s:")):
+        res = runner.invoke(app, ["bootstrap", str(out), "--resamples", "300", "--speed", asked])
+        assert res.exit_code == 0 and said in " ".join(res.output.split()), res.output
     res = runner.invoke(app, ["fit", str(out)])
     assert res.exit_code == 0, res.output
     assert "lognormal" in res.output

@@ -430,7 +430,10 @@ def bootstrap(
     results: Annotated[Path, typer.Argument(help="Output folder of 'railbridge run' (or the .zarr).")],
     speed: Annotated[
         float | None,
-        typer.Option(help="Speed [m/s] for the figures (default: where the mean peak is largest)."),
+        typer.Option(
+            help="Speed [m/s] for the figures, the nearest of the results' (default: where the "
+            "mean peak is largest)."
+        ),
     ] = None,
     quantity: Annotated[str, typer.Option(help="deflection or acceleration.")] = "acceleration",
     resamples: Annotated[
@@ -474,17 +477,19 @@ def bootstrap(
         )
     console.print(table)
     vv, (a, b, c) = rep["speed"], rep["fit"]
+    at = f"v = {vv:g} m/s"
+    if speed is not None and abs(vv - speed) > 1e-9:
+        at += f" (the results' speed nearest the asked {speed:g} m/s)"
     if rep["required_1pct"] is not None:
         console.print(
             # .3g: a deflection's sigma_f is of order 1e-5 m, which .3f printed as 0.000.
-            f"v = {vv:g} m/s: sigma_f = {a:.3g} N^{b:.3f} {'-' if c < 0 else '+'} {abs(c):.3g}; "
+            f"{at}: sigma_f = {a:.3g} N^{b:.3f} {'-' if c < 0 else '+'} {abs(c):.3g}; "
             f"required (1 %, mean) {rep['required_1pct']}; 95 % bounds ±{rep['confidence_1pct']:.2f} % "
             f"of the mean"
         )
     else:
         console.print(
-            f"v = {vv:g} m/s: required (1 %, mean) not estimable (no spread at this "
-            f"speed or the fit is not determined)"
+            f"{at}: required (1 %, mean) not estimable (no spread at this speed or the fit is not determined)"
         )
     console.print(f"wrote {out}/bootstrap_{quantity}.csv, bootstrap_{quantity}.json and figures")
 
