@@ -15,10 +15,12 @@ Prints:
 With ``--compare REV`` it only measures the `quick` preset's scaling, fresh and on a running
 cluster, for this checkout and a git worktree of REV, in child processes run in turns
 (``--rounds`` of them), and prints the median of the per-pair ratios of each: a same-hour
-comparison on a noisy host.
+comparison on a noisy host. With ``--sizes 160,400`` it only measures the fresh-cluster
+scaling of the `quick` grid with those profile counts.
 
 Usage: python benchmarks/bench_study.py [--repeats 3] [--skip-plan] [--skip-system] [--skip-quick]
        python benchmarks/bench_study.py --compare REV [--rounds 3] [--repeats 2]
+       python benchmarks/bench_study.py --sizes 160,400 [--repeats 2]
 """
 
 from __future__ import annotations
@@ -129,8 +131,16 @@ def main() -> None:
     )
     ap.add_argument("--compare", help="a git revision whose quick-preset scaling to measure in turns")
     ap.add_argument("--rounds", type=int, default=3, help="turns of each tree with --compare")
+    ap.add_argument(
+        "--sizes",
+        help="profile counts (comma-separated) of the quick grid whose fresh-cluster scaling to "
+        "measure instead of the rest, e.g. 160,400",
+    )
     ap.add_argument("--scaling-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.sizes:
+        sizes([int(n) for n in args.sizes.split(",")], args.repeats)
+        return
     if args.scaling_child:
         print("RESULT", json.dumps(scaling_pairs(args.repeats)))
         return
@@ -226,6 +236,23 @@ def cli_scaling(repeats: int) -> None:
         f"railbridge study run quick (the command, end to end): 1 worker {m1:.1f} s, 2 workers "
         f"{m2:.1f} s (medians of {repeats}); speed-up {m1 / m2:.2f}x"
     )
+
+
+def sizes(profiles: list[int], repeats: int) -> None:
+    """The quick grid with more profiles per system, 1 and 2 workers from a fresh
+    LocalCluster (interleaved): the fixed start-up weighs less as the work grows."""
+    for n in profiles:
+        spec = dataclasses.replace(preset("quick"), profiles=n, description=f"quick with {n} profiles")
+        walls: dict[int, list[float]] = {1: [], 2: []}
+        for _ in range(repeats):
+            for w in (1, 2):
+                walls[w].append(_timed_study(spec, workers=w))
+        m1, m2 = statistics.median(walls[1]), statistics.median(walls[2])
+        print(
+            f"quick grid, {n} profiles, fresh LocalCluster: 1 worker {m1:.1f} s, 2 workers {m2:.1f} s "
+            f"(medians of {repeats}); speed-up {m1 / m2:.2f}x",
+            flush=True,
+        )
 
 
 def _timed_study(spec, **kw) -> float:
