@@ -655,6 +655,35 @@ def test_the_workers_of_a_study_s_own_cluster_run_without_dask_s_profiler_or_mal
     assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") == 65536
 
 
+def test_an_external_cluster_with_dask_s_malloc_setting_gets_a_note(tmp_path, monkeypatch):
+    """A study on a running scheduler whose workers have Dask's ``MALLOC_TRIM_THRESHOLD_``
+    says so (``railbridge study run --scheduler``, through the entry point: a note on
+    standard error); one whose workers were started under ``WORKER_CONFIG`` does not."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    from railbridge.study import WORKER_CONFIG
+
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY_TOML)
+    # A LocalCluster started with Dask's defaults (another test's) leaves the variable in
+    # this process's environment, which the workers started here would inherit.
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with (
+        dask.config.set(WORKER_CONFIG),
+        LocalCluster(n_workers=1, processes=True, dashboard_address=None) as c,
+    ):
+        stats = run_study(load_study(study), tmp_path / "a.zarr", scheduler=c.scheduler_address)
+    assert stats["failed"] == 0 and "notes" not in stats
+    exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
+    with LocalCluster(n_workers=1, processes=True, dashboard_address=None) as c:
+        cmd = [exe, "study", "run", str(study), "--store", str(tmp_path / "b.zarr"), "--scheduler"]
+        out = subprocess.run([*cmd, c.scheduler_address], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "note: the cluster's workers run with MALLOC_TRIM_THRESHOLD_=65536" in " ".join(out.stderr.split())
+    assert "note:" not in out.stdout
+
+
 def test_the_readme_s_dask_configuration_gives_workers_glibc_s_malloc(tmp_path):
     """The README's YAML for a cluster of one's own, as written there, read from a Dask
     configuration folder by a fresh interpreter: the workers of a LocalCluster it starts

@@ -863,6 +863,8 @@ def study_run(
             )
         except (ValueError, StoreLockedError, OSError) as exc:
             _fail(str(exc).splitlines()[0])
+    for note in stats.get("notes", []):
+        err_console.print(f"note: {escape(note)}", highlight=False, soft_wrap=True)
     if stats.get("failed"):
         first = stats.get("errors", ["?"])[0].splitlines()[0]
         err_console.print(

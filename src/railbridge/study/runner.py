@@ -344,6 +344,14 @@ def run_study(
     progress : callable, optional
         ``progress(done, total)`` after every finished task.
 
+    Returns
+    -------
+    dict
+        ``systems``, ``already_done``, ``tasks``, ``failed`` (systems not done, with
+        ``errors``), ``seconds`` and ``cluster_seconds`` [s], ``workers``; ``notes``, when
+        there are any, about the cluster (an external one whose workers run with Dask's
+        ``MALLOC_TRIM_THRESHOLD_``).
+
     Raises
     ------
     ValueError
@@ -426,6 +434,14 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             try:
                 if scheduler:
                     client = Client(scheduler)
+                    trims = {v for v in client.run(_malloc_trim_setting).values() if v is not None}
+                    if trims:
+                        stats.setdefault("notes", []).append(
+                            f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_="
+                            f"{', '.join(sorted(trims))} (Dask's nanny sets 65536), which made a "
+                            "study's bridges 7-10 % slower here; the README's Execution section "
+                            "gives the Dask setting that leaves glibc's default"
+                        )
                 else:
                     n = workers or os.cpu_count() or 1
                     with dask.config.set(WORKER_CONFIG):
@@ -625,6 +641,11 @@ def _prepare_worker() -> None:
     # first task's recorded seconds (the ETA's) are then its own work, as the others'.
     for module in ("railbridge.kernel", "railbridge.statistics"):
         importlib.import_module(module)
+
+
+def _malloc_trim_setting() -> str | None:
+    """A worker's ``MALLOC_TRIM_THRESHOLD_`` (run on each worker of an external cluster)."""
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
 
 def _mark_failed(path: Path, indices) -> None:
