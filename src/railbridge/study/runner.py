@@ -434,7 +434,10 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             try:
                 if scheduler:
                     client = Client(scheduler)
-                    trims = {v for v in client.run(_malloc_trim_setting).values() if v is not None}
+                    # A worker that cannot answer (railbridge missing there) fails its tasks
+                    # with their own error; here it is skipped.
+                    answers = client.run(_malloc_trim_setting, on_error="ignore").values()
+                    trims = {v for v in answers if isinstance(v, str)}
                     if trims:
                         stats.setdefault("notes", []).append(
                             f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_="
