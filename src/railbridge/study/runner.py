@@ -434,17 +434,8 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
             try:
                 if scheduler:
                     client = Client(scheduler)
-                    # A worker that cannot answer (railbridge missing there) fails its tasks
-                    # with their own error; here it is skipped.
-                    answers = client.run(_malloc_trim_setting, on_error="ignore").values()
-                    trims = {v for v in answers if isinstance(v, str)}
-                    if trims:
-                        stats.setdefault("notes", []).append(
-                            f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_="
-                            f"{', '.join(sorted(trims))} (Dask's nanny sets 65536), which made a "
-                            "study's bridges 7-10 % slower here; the README's Execution section "
-                            "gives the Dask setting that leaves glibc's default"
-                        )
+                    if note := _malloc_note(client):
+                        stats["notes"] = [note]
                 else:
                     n = workers or os.cpu_count() or 1
                     with dask.config.set(WORKER_CONFIG):
@@ -649,6 +640,21 @@ def _prepare_worker() -> None:
 def _malloc_trim_setting() -> str | None:
     """A worker's ``MALLOC_TRIM_THRESHOLD_`` (run on each worker of an external cluster)."""
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def _malloc_note(client) -> str | None:
+    """A note when an external cluster's workers run with ``MALLOC_TRIM_THRESHOLD_`` (see
+    :data:`WORKER_CONFIG`). A worker that cannot answer (railbridge missing there) fails
+    its tasks with their own error; here it is skipped."""
+    answers = client.run(_malloc_trim_setting, on_error="ignore").values()
+    trims = sorted({v for v in answers if isinstance(v, str)})
+    if not trims:
+        return None
+    return (
+        f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_={', '.join(trims)} (Dask's nanny "
+        "sets 65536), which made a study's bridges 7-10 % slower here; the README's Execution "
+        "section gives the Dask setting that leaves glibc's default"
+    )
 
 
 def _mark_failed(path: Path, indices) -> None:

@@ -145,26 +145,25 @@ def _template(spec: StudySpec) -> xr.Dataset:
     data["task_seconds"] = (g, da.full(shape, np.nan, chunks=chunks1))
     units = {"deflection": "m", "acceleration": "m/s^2"}
     ds = xr.Dataset(data, coords=_coords(spec))
-    # One Zarr chunk per system's region (what a task writes), from a template of one Dask
-    # chunk per variable: creating the paper's store built a graph of a task per region
-    # and variable (42 000) that was never computed, 7.9 s of its 8 s.
     for name in map(str, ds.data_vars):
         var = ds[name]
+        # One Zarr chunk per system's region (what a task writes), from a template of one
+        # Dask chunk per variable: creating the paper's store built a graph of a task per
+        # region and variable (42 000) that was never computed, 7.9 s of its 8 s.
         assert var.chunks is not None  # built from Dask arrays above
         var.encoding["chunks"] = tuple(c[0] for c in var.chunks)
         ds[name] = var.chunk(-1)
-    for name in map(str, ds.data_vars):
+        var = ds[name]  # the stored variable (the assignment may copy), whose attrs are set
         for q, u in units.items():
             if name.endswith(q) and not any(t in name for t in ("amplification", "chi_sls", "required")):
-                ds[name].attrs["units"] = u
-    # The template's values are never written (create_store uses compute=False): what a
-    # region not yet written - or a chunk lost from disk - reads back as is the Zarr fill
-    # value, set here explicitly rather than left to xarray's defaults (see INT_FILL).
-    for name in map(str, ds.data_vars):
-        if ds[name].dtype.kind == "f":
-            ds[name].encoding["_FillValue"] = np.nan
-    for name in _REQ_VARS:
-        ds[name].encoding["_FillValue"] = INT_FILL
+                var.attrs["units"] = u
+        # The template's values are never written (create_store uses compute=False): what a
+        # region not yet written - or a chunk lost from disk - reads back as is the Zarr
+        # fill value, set here explicitly rather than left to xarray's defaults (INT_FILL).
+        if name in _REQ_VARS:
+            var.encoding["_FillValue"] = INT_FILL
+        elif var.dtype.kind == "f":
+            var.encoding["_FillValue"] = np.nan
     ds.attrs.update(
         study=spec.to_json(),
         railbridge_version=__version__,
