@@ -649,10 +649,32 @@ def test_the_workers_of_a_study_s_own_cluster_run_without_dask_s_profiler_or_mal
             seen.append(default_client().run(probe))
 
     spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
-    run_study(spec, tmp_path / "s.zarr", workers=2, progress=progress)
+    stats = run_study(spec, tmp_path / "s.zarr", workers=2, progress=progress)
     assert list(seen[0].values()) == [(False, None)] * 2
+    assert "notes" not in stats
     assert dask.config.get("distributed.worker.profile.enabled") is True
     assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") == 65536
+
+
+def test_a_malloc_setting_in_the_study_s_own_environment_gets_a_note(tmp_path, monkeypatch):
+    """The variable in the environment of the process running the study (left there by an
+    earlier LocalCluster with Dask's defaults, or set by the user) reaches the workers of
+    the study's own cluster whatever ``WORKER_CONFIG`` says: the run says so, and its
+    workers do have it (so the note is true)."""
+    from distributed import default_client
+
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    seen = []
+
+    def progress(done, total):
+        if not seen:
+            seen.append(default_client().run(os.environ.get, "MALLOC_TRIM_THRESHOLD_"))
+
+    spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
+    stats = run_study(spec, tmp_path / "s.zarr", workers=1, progress=progress)
+    assert list(seen[0].values()) == ["65536"]
+    (note,) = stats["notes"]
+    assert note.startswith("this process's environment has MALLOC_TRIM_THRESHOLD_=65536, which the study's")
 
 
 def test_an_external_cluster_with_dask_s_malloc_setting_gets_a_note(tmp_path, monkeypatch):

@@ -438,6 +438,8 @@ def _run_locked(spec, path, workers, scheduler, task_systems, progress) -> dict:
                         stats["notes"] = [note]
                 else:
                     n = workers or os.cpu_count() or 1
+                    if note := _inherited_malloc_note():
+                        stats["notes"] = [note]
                     with dask.config.set(WORKER_CONFIG):
                         cluster = LocalCluster(
                             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
@@ -654,6 +656,23 @@ def _malloc_note(client) -> str | None:
         f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_={', '.join(trims)} (Dask's nanny "
         "sets 65536), which made a study's bridges 7-10 % slower here; the README's Execution "
         "section gives the Dask setting that leaves glibc's default"
+    )
+
+
+def _inherited_malloc_note() -> str | None:
+    """A note when this process's environment holds ``MALLOC_TRIM_THRESHOLD_``, which the
+    workers of the study's own LocalCluster inherit whatever :data:`WORKER_CONFIG` says:
+    Dask's nanny writes it into its parent's environment, so any LocalCluster started
+    earlier in this process with Dask's defaults leaves it there. It may also be the user's
+    own, so it is reported, not removed."""
+    trim = _malloc_trim_setting()
+    if trim is None:
+        return None
+    return (
+        f"this process's environment has MALLOC_TRIM_THRESHOLD_={trim}, which the study's "
+        "workers inherit (a Dask cluster started earlier in this process with Dask's defaults "
+        "leaves it there); it made a study's bridges 7-10 % slower here. Unset it before the "
+        "study (in Python, os.environ.pop) for glibc's default"
     )
 
 
