@@ -8,13 +8,13 @@ of a fixed-size run with the same seed.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 
 import numpy as np
 import xarray as xr
 
 from .bridge import Bridge
+from .errors import warn_caller
 from .irregularity import Spectrum, harmonic_profiles
 from .options import DEFAULTS
 from .simulate import RailbridgeWarning, simulate
@@ -95,11 +95,10 @@ def simulate_adaptive(
         if need <= n or n >= max_profiles:
             break
     if math.isfinite(need) and need > n:
-        warnings.warn(
+        warn_caller(
             f"profiles = auto: stopped at max_profiles = {n} before s_r < {s_limit:g} held "
             f"everywhere (about {need:.0f} profiles needed); raise max_profiles for a converged run",
             RailbridgeWarning,
-            stacklevel=2,
         )
     # -1: not estimable (no spread of the peaks; the reason is in the summary).
     ds.attrs["required_profiles"] = int(need) if math.isfinite(need) else -1

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import InputError, Unit, format_validation_error, model_keys
+from .errors import InputError, Unit, format_validation_error, model_keys, warn_caller
 from .options import DEFAULTS, AnalysisOptions, Integrator, Model
 from .tomlfile import read_toml
 
@@ -54,10 +53,9 @@ def _speed_list(v: Any) -> Any:
             hint = ""
             if len(v) == 3 and v[2] < v[0] < v[1]:
                 hint = f"; for a range write speeds = {{start = {v[0]:g}, stop = {v[1]:g}, step = {v[2]:g}}}"
-            warnings.warn(
+            warn_caller(
                 f"analysis.speeds: the list {v} was sorted and duplicates dropped: {clean} [m/s]{hint}",
                 ConfigWarning,
-                stacklevel=2,
             )
         return clean
     return v
@@ -301,11 +299,10 @@ def _build_run(cfg: RunConfig):
     run_cost(cfg, bridge, train, speeds)  # refuse what cannot fit before allocating anything
     amp = resolved["irregularity"]["amplitude"]
     if irr.psd != "none" and amp > 10.0:
-        warnings.warn(
+        warn_caller(
             f"irregularity.amplitude: {amp:g} scales the profiles to {amp:g} times the "
             f"PSD's (a scale factor, 1 = the PSD itself)",
             ConfigWarning,
-            stacklevel=2,
         )
     if irr.profile_file is not None:
         profiles = read_profile_csv(irr.profile_file, irr.interpolation)
@@ -407,16 +404,14 @@ def run_cost(cfg: RunConfig, bridge=None, train=None, speeds=None, workers: int 
             f"harmonics or speeds"
         )
     if cost["memory_bytes"] > MEMORY_FRACTION_WARN * avail:
-        warnings.warn(
+        warn_caller(
             f"the run needs about {gib:.3g} GiB of the {avail / 2**30:.3g} GiB available ({size})",
             ConfigWarning,
-            stacklevel=2,
         )
     if cost["seconds"] > SECONDS_WARN:
-        warnings.warn(
+        warn_caller(
             f"the run is estimated at {cost['seconds'] / 3600:.3g} h on this machine ({size})",
             ConfigWarning,
-            stacklevel=2,
         )
     return cost
 

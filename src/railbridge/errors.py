@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import difflib
+import inspect
+import os
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, get_args
@@ -10,6 +13,7 @@ from typing import Any, get_args
 from pydantic import BaseModel
 
 __all__ = [
+    "warn_caller",
     "InputError",
     "NumericalError",
     "MissingExtraError",
@@ -189,3 +193,28 @@ def model_keys(*models: type) -> set[str]:
     for m in models:
         out.update(getattr(m, "model_fields", {}))
     return out
+
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def warn_caller(message: str, category: type[Warning]) -> None:
+    """``warnings.warn`` attributed to the code that called into railbridge.
+
+    A fixed ``stacklevel`` is right for one path only: the same warning arises a frame
+    deeper through :func:`railbridge.simulate.simulate` than through
+    :func:`~railbridge.simulate.prepare_simulation`, and in a validator run by pydantic.
+    The warning is attributed to the frame just outside the outermost railbridge frame of
+    the stack: the user's line for a library call, the CLI's caller for the command line.
+    """
+    here = inspect.currentframe()
+    frame = here.f_back if here is not None else None  # the function that warns
+    del here
+    level, outermost = 1, 1
+    while frame is not None:
+        if os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+            outermost = level
+        frame = frame.f_back
+        level += 1
+    # stacklevel 1 is this function; the function that warns is 2.
+    warnings.warn(message, category, stacklevel=outermost + 2)

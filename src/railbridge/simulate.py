@@ -22,7 +22,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .bridge import Bridge
-from .errors import InputError
+from .errors import InputError, warn_caller
 from .eurocode import resolved_frequency_limit
 from .irregularity import HarmonicProfiles, TabulatedProfile, proportional_profiles
 from .options import DEFAULT_INTEGRATOR, DEFAULTS
@@ -249,7 +249,7 @@ def prepare_simulation(
             warnings.simplefilter("ignore", RailbridgeWarning)
         notes = plausibility(bridge, train, vs)
         for note in notes:
-            warnings.warn(note, RailbridgeWarning, stacklevel=3)
+            warn_caller(note, RailbridgeWarning)
         dts, numerics = time_steps(
             bridge, run_train, vs, run_profiles, time_step, steps_per_period, integrator
         )
@@ -503,8 +503,6 @@ def check_numerics(
     automatic one, and when the modes kept do not reach the excitation
     frequency ``v / lambda_min`` or the 30 Hz of EN 1991-2 §6.4.6.3.3(3).
     """
-    import warnings as _w
-
     from .system import STEPS_PER_PERIOD, resolved_frequency
 
     notes: list[str] = []
@@ -548,7 +546,7 @@ def check_numerics(
     # held each one twice, with and without the bridge's name).
     notes = [f"{name}: {note}" for note in notes]
     for note in notes:
-        _w.warn(note, RailbridgeWarning, stacklevel=3)
+        warn_caller(note, RailbridgeWarning)
     return notes
 
 
