@@ -769,3 +769,39 @@ def test_a_spans_table_is_counted_before_it_is_made_and_its_values_are_clean(tmp
     study.write_text('preset = "quick"\n[grid]\nspans = {start = 10, stop = 30, step = 0.1}\n')
     spans = load_study(study).spans
     assert len(spans) == 201 and spans[-1] == 30.0 and spans[3] == 10.3
+
+
+def test_a_region_is_flushed_to_disk_file_by_file_before_its_done_flag(tmp_path, monkeypatch):
+    """Every chunk file of a system's region, and the directory that names it, is flushed
+    (``os.fsync``) before the system's ``done`` flag is written, and nothing else of the
+    node is: no ``os.sync``, which waited for every file system (on a cluster node, other
+    jobs' writes too). A crash then cannot leave a flag over chunks that read back as
+    fill values."""
+    from railbridge.study.runner import _write_region, run_system
+    from railbridge.study.spec import systems
+    from railbridge.study.store import create_store
+
+    spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
+    path = tmp_path / "s.zarr"
+    create_store(spec, path)
+    system = list(systems(spec))[1]
+    res = run_system(spec, system)
+    key = ".".join(str(i) for i in system.index)
+    flag = path / "done" / key
+    flushed: list[tuple[str, bool]] = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        flushed.append((os.readlink(f"/proc/self/fd/{fd}"), flag.exists()))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "sync", lambda: pytest.fail("os.sync() flushes the whole node"))
+    _write_region(str(path), spec, system.index, res, 1.0)
+    assert flag.exists()
+    region_files = {str(p) for name in res.data_vars for p in (path / name).glob(key + "*")}
+    assert len(region_files) == len(res.data_vars)  # one chunk per variable
+    paths = {p for p, _ in flushed}
+    assert region_files <= paths
+    assert {str(path / name) for name in res.data_vars} <= paths
+    assert not any(flag_written for _, flag_written in flushed)

@@ -47,6 +47,7 @@ from .store import (
     GRID_DIMS,
     NOT_ESTIMABLE,
     WARNING_CHARS,
+    SyncedStore,
     create_store,
     creating_path,
     open_store,
@@ -252,18 +253,17 @@ def _wait_for_store(path: str, timeout: float = 600.0) -> None:
 
 
 def _write_region(path: str, spec: StudySpec, idx: tuple[int, ...], res: xr.Dataset, seconds: float) -> None:
-    """Write one system's region, flush it to disk, then flag it done."""
+    """Write one system's region, flushed to disk (:class:`SyncedStore`), then flag it done."""
     region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         res.to_zarr(
-            path,
+            SyncedStore(path),
             region={**region, "speed": slice(None), "profile": slice(None), "slope_limit": slice(None)}
             if spec.store_peaks
             else {**region, "speed": slice(None), "slope_limit": slice(None)},
             consolidated=False,
         )
-        _fsync_tree(Path(path))
         flags = xr.Dataset(
             {
                 "done": (GRID_DIMS, np.ones((1,) * 5, np.int8)),
@@ -297,19 +297,6 @@ def _inject_fault(idx: tuple[int, ...], part: bool = False) -> None:
         raise OSError(errno.ENOSPC, "No space left on device (injected)")
     elif kind == "part-error" and part and tuple(int(x) for x in arg.split(",")) == tuple(idx):
         raise RuntimeError("a part of a bridge's speeds failed (injected)")
-
-
-def _fsync_tree(path: Path) -> None:
-    """Flush the store's files to disk so a done flag never precedes its data."""
-    if os.name != "posix":
-        return
-    try:
-        fd = os.open(path, os.O_RDONLY)
-        os.fsync(fd)
-        os.close(fd)
-    except OSError:
-        pass
-    os.sync()
 
 
 def pending(path: str | Path) -> list[tuple[int, ...]]:

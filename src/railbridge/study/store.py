@@ -9,6 +9,7 @@ anything that is not an intact study store of format :data:`STORE_FORMAT`.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import shutil
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import xarray as xr
+from zarr.storage import LocalStore
 
 from .. import __version__
 from ..errors import require
@@ -35,6 +37,7 @@ __all__ = [
     "open_store",
     "check_store",
     "store_spec",
+    "SyncedStore",
 ]
 
 
@@ -204,6 +207,35 @@ def creating_path(path: Path, pid: int | str | None = None) -> Path:
     """Where :func:`create_store` writes a store before moving it to ``path``: a hidden
     sibling named for the creating process (``pid="*"``: the pattern of every such name)."""
     return path.with_name(f".{path.name}.creating-{os.getpid() if pid is None else pid}")
+
+
+class SyncedStore(LocalStore):
+    """A Zarr local store that flushes every file it writes to disk, with its directory
+    entry, before the write returns.
+
+    A system's ``done`` flag is written after its region: through this store the flag
+    never reaches the disk before the region's data, so a crash of the node loses the flag
+    with the data and a resumed run recomputes the system, where it could otherwise find
+    a flag over chunks that read back as fill values. It flushes only the files the write
+    touched: ``os.sync()``, used before, waited for every file system of the node (on a
+    shared cluster node, every other job's writes too).
+    """
+
+    async def set(self, key: str, value) -> None:
+        await super().set(key, value)
+        if os.name == "posix":  # where a directory can be opened and flushed
+            await asyncio.to_thread(_fsync_entry, self.root / key)
+
+
+def _fsync_entry(path: Path) -> None:
+    """Flush a file, then the directory that names it (zarr writes a chunk to a temporary
+    file and renames it into place: the rename is durable once the directory is)."""
+    for p in (path, path.parent):
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def open_store(path: str | Path) -> xr.Dataset:
