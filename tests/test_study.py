@@ -805,3 +805,39 @@ def test_a_region_is_flushed_to_disk_file_by_file_before_its_done_flag(tmp_path,
     assert region_files <= paths
     assert {str(path / name) for name in res.data_vars} <= paths
     assert not any(flag_written for _, flag_written in flushed)
+
+
+def test_a_file_system_that_cannot_flush_a_directory_still_takes_a_region(tmp_path, monkeypatch):
+    """A directory's flush that the file system refuses (EINVAL, as some network and FUSE
+    file systems do) does not fail the write; a file's failed flush (EIO) does, so a
+    system is never flagged done over data that may not be on disk."""
+    import errno
+
+    from railbridge.study.runner import _write_region, run_system
+    from railbridge.study.spec import systems
+    from railbridge.study.store import create_store
+
+    spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
+    system = next(iter(systems(spec)))
+    res = run_system(spec, system)
+    real_fsync = os.fsync
+
+    def refusing(code, directories):
+        def fsync(fd):
+            if os.path.isdir(os.readlink(f"/proc/self/fd/{fd}")) == directories:
+                raise OSError(code, os.strerror(code))
+            real_fsync(fd)
+
+        return fsync
+
+    for name, code, directories in (("a", errno.EINVAL, True), ("b", errno.EIO, False)):
+        path = tmp_path / f"{name}.zarr"
+        create_store(spec, path)
+        monkeypatch.setattr(os, "fsync", refusing(code, directories))
+        if code == errno.EIO:
+            with pytest.raises(OSError, match="Input/output error"):
+                _write_region(str(path), spec, system.index, res, 1.0)
+        else:
+            _write_region(str(path), spec, system.index, res, 1.0)
+        monkeypatch.setattr(os, "fsync", real_fsync)
+        assert (path / "done" / ".".join(map(str, system.index))).exists() == (code == errno.EINVAL)

@@ -10,6 +10,7 @@ anything that is not an intact study store of format :data:`STORE_FORMAT`.
 from __future__ import annotations
 
 import asyncio
+import errno
 import json
 import os
 import shutil
@@ -234,6 +235,11 @@ def _fsync_entry(path: Path) -> None:
         fd = os.open(p, os.O_RDONLY)
         try:
             os.fsync(fd)
+        except OSError as exc:
+            # Some file systems cannot flush a directory (EINVAL, EBADF), as PostgreSQL's
+            # fsync_fname allows for; a file's failed flush is an error.
+            if p == path or exc.errno not in (errno.EINVAL, errno.EBADF):
+                raise
         finally:
             os.close(fd)
 
