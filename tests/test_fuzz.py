@@ -142,6 +142,17 @@ def _one_line_exit_2(result):
         assert lines[0].startswith("error:")
 
 
+def _a_number_made_a_word(base, doc) -> bool:
+    """Whether ``doc`` gives true/false or text (other than ``"auto"``) where ``base`` has
+    a number: pydantic alone read those as numbers (``true`` as 1), railbridge refuses them."""
+    if isinstance(base, dict) and isinstance(doc, dict):
+        return any(_a_number_made_a_word(base[k], doc[k]) for k in base.keys() & doc.keys())
+    if isinstance(base, list) and isinstance(doc, list) and len(base) == len(doc):
+        return any(map(_a_number_made_a_word, base, doc))
+    number = isinstance(base, int | float) and not isinstance(base, bool)
+    return number and isinstance(doc, bool | str) and doc != "auto"
+
+
 runner = CliRunner()
 
 
@@ -150,7 +161,9 @@ runner = CliRunner()
 def test_fuzz_run_config(tmp_path_factory, doc):
     f = tmp_path_factory.mktemp("fz") / "c.toml"
     f.write_text(_text(doc))
-    _one_line_exit_2(runner.invoke(app, ["check", str(f)]))
+    res = runner.invoke(app, ["check", str(f)])
+    _one_line_exit_2(res)
+    assert res.exit_code == 2 or not _a_number_made_a_word(RUN, doc)
 
 
 @SETTINGS
@@ -177,6 +190,7 @@ def test_fuzz_train_file(tmp_path_factory, doc):
     f.write_text(_text(doc))
     res = runner.invoke(app, ["trains", "show", str(f)])
     _one_line_exit_2(res)
+    assert res.exit_code == 2 or not _a_number_made_a_word(TRAIN, doc)
     try:
         load_train(f)
     except InputError as exc:  # either outcome is fine; a rejection must be one line
@@ -193,6 +207,7 @@ def test_fuzz_study_file(tmp_path_factory, doc):
     except InputError as exc:  # either outcome is fine; a rejection must be one line
         assert "\n" not in str(exc) and str(exc)  # noqa: PT017
         return
+    assert not _a_number_made_a_word(STUDY, doc)
     assert spec.n_systems >= 1 and all(v > 0 for v in spec.speeds)
 
 
@@ -245,6 +260,7 @@ def test_fuzz_assess_config_and_run(tmp_path_factory, doc):
     if refused is not None:
         assert "\n" not in refused
         return
+    assert not _a_number_made_a_word(ASSESS, doc)
     # At most two trains, without the Monte Carlo part: the moving-force check is what a
     # mutated bridge or line changes.
     kwargs.update(trains=(kwargs["trains"] or ["hslm-a1"])[:2], interaction_train=None)

@@ -633,3 +633,91 @@ def test_a_study_without_dask_names_the_extra(tmp_path):
         [sys.executable, "-S", "-c", probe], capture_output=True, text=True, timeout=300, env=env
     )
     assert imported.stdout.strip() == "False", imported.stderr
+
+
+@pytest.mark.parametrize(
+    ("command", "name", "text", "needle"),
+    [
+        # Pydantic alone read each of these as a number: 1 m, one mode, 1 Hz, 1 kg, 250 km/h.
+        (
+            "check",
+            "c.toml",
+            "[bridge]\nspan = true\n",
+            "bridge.span: Input should be a number, not true/false",
+        ),
+        (
+            "check",
+            "c.toml",
+            "[bridge]\nmodes = true\n",
+            "bridge.modes: Input should be a number, not true/false",
+        ),
+        (
+            "check",
+            "c.toml",
+            '[bridge]\nspan = "30"\n',
+            "bridge.span: Input should be a number, not text (got '30')",
+        ),
+        (
+            "check",
+            "c.toml",
+            "[analysis]\nspeeds = [50.0, true]\n",
+            "analysis.speeds[1]: Input should be a number",
+        ),
+        (
+            "check",
+            "c.toml",
+            '[analysis]\ntime_step = "0.001"\n',
+            "analysis.time_step: Input should be a number",
+        ),
+        (
+            "study plan",
+            "s.toml",
+            'preset = "quick"\n[grid]\nspans = [10.0, true]\n',
+            "grid.spans[1]: Input should be",
+        ),
+        ("assess", "a.toml", "", "line.speed_kmh: Input should be a number, not text (got '250')"),
+        (
+            "trains show",
+            "t.toml",
+            "",
+            "vehicles[0].mass: Input should be a number, not true/false (got true) [kg]",
+        ),
+    ],
+)
+def test_a_boolean_or_text_where_a_number_belongs_is_refused(tmp_path, command, name, text, needle):
+    """A TOML boolean or string where a number belongs is refused with the key (and the
+    list item) named, through the entry point in a subprocess; only the words a key takes
+    (``time_step = "auto"``) are text."""
+    root = Path(__file__).resolve().parents[1]
+    if command == "assess":
+        text = (
+            (root / "examples" / "assess_20m.toml")
+            .read_text()
+            .replace("speed_kmh = 250", 'speed_kmh = "250"')
+        )
+    if command == "trains show":
+        text = (
+            'name = "t"\n[[vehicles]]\nkind = "sprung-mass"\nlength = 5.0\naxles = [2.0]\n'
+            "mass = true\nstiffness = 1.6e6\ndamping = 3e4\n"
+        )
+    (tmp_path / name).write_text(text)
+    exe = os.path.join(os.path.dirname(sys.executable), "railbridge")
+    args = [exe, *command.split(), str(tmp_path / name)] + (
+        ["-o", str(tmp_path / "out")] if command == "assess" else []
+    )
+    res = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and needle in one_error_line(res.stderr), res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_words_a_number_key_takes_and_true_false_keys_still_read(tmp_path):
+    """``"auto"`` where a key takes it, and the true/false keys, are read as before."""
+    (tmp_path / "c.toml").write_text(
+        '[analysis]\ntime_step = "auto"\nprofiles = "auto"\n[irregularity]\nquality = 1.0\n'
+    )
+    cfg = load_config(tmp_path / "c.toml")
+    assert cfg.analysis.time_step == "auto" and cfg.analysis.profiles == "auto"
+    (tmp_path / "s.toml").write_text('preset = "quick"\n[execution]\nstore_peaks = false\n')
+    from railbridge.config import load_study
+
+    assert load_study(tmp_path / "s.toml").store_peaks is False

@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import InputError, Unit, format_validation_error, model_keys, warn_caller
+from .errors import InputError, NumbersOnly, Unit, format_validation_error, model_keys, warn_caller
 from .options import DEFAULTS, AnalysisOptions, Integrator, Model
 from .tomlfile import read_toml
 
@@ -65,7 +65,7 @@ def _speed_list(v: Any) -> Any:
 MAX_SPANS = 1000
 
 
-class _Strict(BaseModel):
+class _Strict(NumbersOnly):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
@@ -508,7 +508,7 @@ class StudyConfig(_Strict):
     irregularity: IrregularityConfig = IrregularityConfig()
     analysis: StudyAnalysisConfig = StudyAnalysisConfig()
     statistics: StatisticsConfig | None = None
-    execution: dict[str, int | bool] = {}
+    execution: dict[str, int | bool] = Field(default_factory=dict)
 
     def to_spec(self):
         """The :class:`railbridge.study.StudySpec` this file defines."""

@@ -5,14 +5,17 @@ from __future__ import annotations
 import difflib
 import inspect
 import os
+import types
 import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, get_args
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel
+from pydantic import BaseModel, model_validator
 
 __all__ = [
+    "NotANumber",
+    "NumbersOnly",
     "warn_caller",
     "InputError",
     "NumericalError",
@@ -127,6 +130,82 @@ def unit_of(model: type[BaseModel] | None, loc: tuple) -> str | None:
     return unit
 
 
+def _alternatives(annotation: object) -> list[object]:
+    """The types an annotation admits, through Annotated, Optional and unions."""
+    origin = get_origin(annotation)
+    if origin is Annotated:
+        return _alternatives(get_args(annotation)[0])
+    if origin in (Union, types.UnionType):
+        return [t for arg in get_args(annotation) for t in _alternatives(arg)]
+    return [annotation]
+
+
+class NotANumber:
+    """A TOML boolean or string given where a number belongs (see :class:`NumbersOnly`).
+
+    It stands in for the value, so pydantic refuses it with its own error at the key's
+    location (a list's item included), where it would have read ``true`` as 1 and
+    ``"30"`` as 30; :func:`format_validation_error` words that error.
+    """
+
+    def __init__(self, value: bool | str, words: tuple = ()) -> None:
+        self.value = value
+        #: the words the key takes besides numbers (``"auto"``)
+        self.words = words
+
+    def expected(self) -> str:
+        """What the key takes, for a message: ``a number or 'auto', not text``."""
+        words = "".join(f" or {w!r}" for w in self.words)
+        return f"a number{words}, not {'true/false' if isinstance(self.value, bool) else 'text'}"
+
+    def __repr__(self) -> str:
+        return str(self.value).lower() if isinstance(self.value, bool) else repr(self.value)
+
+
+def _numbers_only(kinds: list[object], value: Any) -> Any:
+    """``value`` with each boolean or string that the types ``kinds`` (see
+    :func:`_alternatives`) take only as a number replaced by a :class:`NotANumber`;
+    everything else is left to pydantic."""
+    if isinstance(value, bool | str):
+        scalars = {k for k in kinds if get_origin(k) is None}
+        words = {v for k in kinds if get_origin(k) is Literal for v in get_args(k)}
+        if not scalars & {int, float} or type(value) in scalars or value in words:
+            return value
+        return NotANumber(value, tuple(sorted(words, key=str)))
+    items = [
+        t
+        for k in kinds
+        if get_origin(k) in (list, tuple)
+        for a in get_args(k)
+        if a is not Ellipsis
+        for t in _alternatives(a)
+    ]
+    if isinstance(value, list | tuple) and items:
+        return type(value)(_numbers_only(items, v) for v in value)
+    return value
+
+
+class NumbersOnly(BaseModel):
+    """A pydantic model whose number fields take TOML numbers only: no booleans, no text.
+
+    Pydantic's lax mode reads ``span = true`` as 1 m and ``modes = true`` as one mode.
+    Each nested model (a table) checks its own fields.
+    """
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numbers_only(cls, data: Any) -> Any:
+        # A model validator, not a field validator on "*": pydantic allows no "before"
+        # field validator on a discriminator field (a vehicle's ``kind``).
+        if not isinstance(data, dict):
+            return data
+        fields = cls.model_fields
+        return {
+            k: _numbers_only(_alternatives(fields[k].annotation), v) if k in fields else v
+            for k, v in data.items()
+        }
+
+
 _TYPE_NAMES = {"int", "float", "str", "bool", "tuple", "list", "dict", "none", "literal"}
 
 
@@ -178,6 +257,10 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: 
         # for ``span`` told nothing).
         hint = f" here (it belongs in [{home}])" if home else _suggest(key, known_keys)
         msg = "unknown key" + hint
+    elif isinstance(err.get("input"), NotANumber):
+        msg = f"Input should be {err['input'].expected()} (got {err['input']!r})"
+        # A union's members each refuse it (a number, 'auto'): one problem, said once.
+        errors = [e for e in errors if e is err or e.get("input") is not err["input"]]
     elif err["type"] != "missing" and "input" in err and not _is_table(err["input"]):
         msg = f"{msg} (got {err['input']!r})"
     unit = unit_of(model, tuple(err["loc"]))

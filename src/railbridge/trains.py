@@ -41,7 +41,6 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import (
     AfterValidator,
-    BaseModel,
     ConfigDict,
     Field,
     ValidationError,
@@ -51,7 +50,7 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError
 
-from .errors import InputError, Unit, _suggest, format_validation_error, model_keys
+from .errors import InputError, NumbersOnly, Unit, _suggest, format_validation_error, model_keys
 from .tomlfile import MAX_FILE_BYTES, read_toml
 from .vehicles import (
     AXLE_TOLERANCE,
@@ -153,7 +152,7 @@ def _spec_error(message: str) -> PydanticCustomError:
     return PydanticCustomError("vehicle", "{message}", {"message": message})
 
 
-class _Spec(BaseModel):
+class _Spec(NumbersOnly):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str = ""
     count: Annotated[int, Field(ge=1), Unit("count")] = 1
@@ -313,7 +312,7 @@ class RailVehicleSpec(_Spec):
 VehicleSpec = Annotated[MovingForceSpec | SprungMassSpec | RailVehicleSpec, Field(discriminator="kind")]
 
 
-class TrainSpec(BaseModel):
+class TrainSpec(NumbersOnly):
     """A train file: ``name`` and ``[[vehicles]]`` tables, front first."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
