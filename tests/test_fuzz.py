@@ -62,8 +62,15 @@ TRAIN = {
 }
 STUDY = {
     "preset": "quick",
-    "grid": {"spans": [10.0, 20.0], "frequencies": 2, "masses": 1, "damping": ["steel"], "qualities": [0.5]},
+    "grid": {
+        "spans": {"start": 10.0, "stop": 20.0, "step": 10.0},
+        "frequencies": 2,
+        "masses": 1,
+        "damping": ["steel"],
+        "qualities": [0.5],
+    },
     "analysis": {"speeds": {"start": 40, "stop": 90, "step": 10}, "profiles": 20},
+    "execution": {"task_systems": 1, "store_peaks": True},
 }
 
 # Deterministic in CI (a fixed set of examples), exploring new ones on developers' machines.
@@ -89,9 +96,12 @@ def _paths(d, prefix=()):
         yield (*prefix, k)
         if isinstance(v, dict):
             yield from _paths(v, (*prefix, k))
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
+        elif isinstance(v, list):
             for i, item in enumerate(v):
-                yield from _paths(item, (*prefix, k, i))
+                if isinstance(item, dict):  # a table of an array of tables: its keys
+                    yield from _paths(item, (*prefix, k, i))
+                else:  # an item of a list of numbers or words
+                    yield (*prefix, k, i)
 
 
 @st.composite

@@ -96,13 +96,14 @@ def test_the_time_estimate_counts_the_modes_and_the_profiles(railjet):
 def test_warnings_name_the_caller_s_line_on_every_path(tmp_path, case_bridge, railjet):
     """A warning is attributed to the line that called into railbridge, whichever public
     function it came through: ``simulate`` (its notes arise three calls down),
-    ``prepare_simulation`` directly (one call less) and a configuration file's validator
-    (run by pydantic). A fixed ``stacklevel`` named a frame inside railbridge or one
-    above the caller on one of these paths."""
+    ``prepare_simulation`` directly (one call less), a configuration file's validator
+    (run by pydantic) and a model built directly (pydantic's frames between the caller
+    and the validator). A fixed ``stacklevel`` named a frame inside railbridge, inside
+    pydantic or one above the caller on one of these paths."""
     import inspect
     import warnings
 
-    from railbridge.config import load_config
+    from railbridge.config import AnalysisConfig, load_config
     from railbridge.simulate import prepare_simulation
 
     (tmp_path / "c.toml").write_text("[analysis]\nspeeds = [70.0, 50.0, 60.0, 50.0]\n")
@@ -110,6 +111,7 @@ def test_warnings_name_the_caller_s_line_on_every_path(tmp_path, case_bridge, ra
         "simulate": lambda: simulate(case_bridge, railjet, [50.0], None, time_step=2e-3),
         "prepare_simulation": lambda: prepare_simulation(case_bridge, railjet, [50.0], None, time_step=2e-3),
         "load_config": lambda: load_config(tmp_path / "c.toml"),
+        "AnalysisConfig": lambda: AnalysisConfig(speeds=[70.0, 50.0]),
     }
     for name, call in calls.items():
         with warnings.catch_warnings(record=True) as seen:

@@ -6,7 +6,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from railbridge.cli import app
-from railbridge.config import load_study
+from railbridge.config import config_from_dict, load_config, load_study
 from railbridge.trains import load_train
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -28,6 +28,8 @@ def test_readme_toml_examples_are_valid(tmp_path):
     (tmp_path / "run.toml").write_text(run)
     res = CliRunner().invoke(app, ["check", str(tmp_path / "run.toml")])
     assert res.exit_code == 0, res.output
+    # "All keys are optional; the defaults are the case study": every value it shows is the default.
+    assert load_config(tmp_path / "run.toml").resolved() == config_from_dict({}).resolved()
     (tmp_path / "train.toml").write_text(train)
     assert len(load_train(tmp_path / "train.toml").vehicles) == 8
     (tmp_path / "study.toml").write_text(study)

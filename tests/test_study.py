@@ -317,7 +317,49 @@ def test_study_files_and_presets(tmp_path):
         load_study("papper")
 
 
-def test_quick_preset_end_to_end_cli(tmp_path):
+def _assert_every_figure_draws_the_grid(ds, outdir, monkeypatch):
+    """Every panel of every study figure draws data (a grid without the paper's steel and
+    reinforced cases, as ``quick``, is drawn at its own extreme combinations, named in the
+    title), where Figs. 12, 14, 15, 17 and 18 were blank panels saying the case was missing."""
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PathCollection, QuadMesh
+
+    import railbridge.study_figures as sf
+
+    drawn: dict = {}
+    monkeypatch.setattr(sf, "save", lambda fig, path: drawn.setdefault(path.name, fig) and [])
+    sf.study_figures(ds, outdir)
+    assert len(drawn) == 11
+    for name, fig in drawn.items():
+        for ax in fig.axes:
+            if ax.get_label() == "<colorbar>":
+                continue
+            data = [ln.get_ydata() for ln in ax.get_lines() if len(ln.get_ydata()) > 1]
+            data += [c.get_array() for c in ax.collections if isinstance(c, QuadMesh)]
+            data += [c.get_offsets() for c in ax.collections if isinstance(c, PathCollection)]
+            assert ax.axison and any(np.isfinite(np.asarray(d, float)).any() for d in data), name
+        plt.close(fig)
+    title = drawn["fig12_amplification_deflection"]._suptitle.get_text()
+    assert title.endswith("prestressed damping (EN 1991-2 Table 6.6), a = 1")
+    (worst, best) = sf.extreme_cases(ds)
+    assert worst == ("prestressed", 1.0) and best == ("prestressed", 0.5)
+
+
+def test_the_extreme_combinations_are_the_paper_s_where_the_grid_has_them():
+    """Steel with a = 1 and reinforced with a = 0 (paper §4.1) in a grid that has them; the
+    nearest the grid has otherwise, and no second one when there is only one combination."""
+    from railbridge.study_figures import extreme_cases
+
+    def grid(damping, quality):
+        return xr.Dataset(coords={"damping": list(damping), "quality": list(quality)})
+
+    paper = grid(["steel", "prestressed", "reinforced"], [0.0, 0.5, 1.0])
+    assert extreme_cases(paper) == (("steel", 1.0), ("reinforced", 0.0))
+    assert extreme_cases(grid(["reinforced", "steel"], [0.5])) == (("steel", 0.5), ("reinforced", 0.5))
+    assert extreme_cases(grid(["prestressed"], [1.0])) == (("prestressed", 1.0), None)
+
+
+def test_quick_preset_end_to_end_cli(tmp_path, monkeypatch):
     runner = CliRunner()
     store = tmp_path / "results" / "quick.zarr"  # a folder not made yet is made
     res = runner.invoke(app, ["study", "run", "quick", "--store", str(store), "--workers", "2"])
@@ -348,6 +390,7 @@ def test_quick_preset_end_to_end_cli(tmp_path):
     assert summary == json.loads((out / "summary.json").read_text())
     assert summary["done"] == summary["systems"] == 12
     ds = _load(store)
+    _assert_every_figure_draws_the_grid(ds, tmp_path / "drawn", monkeypatch)
     # The quick grid has one damping law (prestressed): the lowest/highest-damping rows are
     # absent, the all-systems maxima are the store's own.
     v = summary["values"]
@@ -808,9 +851,9 @@ def test_a_region_is_flushed_to_disk_file_by_file_before_its_done_flag(tmp_path,
 
 
 def test_a_file_system_that_cannot_flush_a_directory_still_takes_a_region(tmp_path, monkeypatch):
-    """A directory's flush that the file system refuses (EINVAL, as some network and FUSE
-    file systems do) does not fail the write; a file's failed flush (EIO) does, so a
-    system is never flagged done over data that may not be on disk."""
+    """A directory that the file system cannot flush (EINVAL, EBADF, as some network and
+    FUSE file systems do) or open (EACCES) does not fail the write; a file's failed flush
+    (EIO) does, so a system is never flagged done over data that may not be on disk."""
     import errno
 
     from railbridge.study.runner import _write_region, run_system
@@ -820,24 +863,89 @@ def test_a_file_system_that_cannot_flush_a_directory_still_takes_a_region(tmp_pa
     spec = dataclasses.replace(TINY, spans=(20.0,), speeds=(60.0, 80.0))
     system = next(iter(systems(spec)))
     res = run_system(spec, system)
-    real_fsync = os.fsync
+    real_fsync, real_open = os.fsync, os.open
 
-    def refusing(code, directories):
+    def error(code):
+        return OSError(code, os.strerror(code))
+
+    def fsync_refusing(code, directories):
         def fsync(fd):
             if os.path.isdir(os.readlink(f"/proc/self/fd/{fd}")) == directories:
-                raise OSError(code, os.strerror(code))
+                raise error(code)
             real_fsync(fd)
 
-        return fsync
+        return "fsync", fsync
 
-    for name, code, directories in (("a", errno.EINVAL, True), ("b", errno.EIO, False)):
+    def open_refusing(code):
+        def open_(path, flags, *args, **kwargs):
+            if os.path.isdir(path) and flags == os.O_RDONLY:
+                raise error(code)
+            return real_open(path, flags, *args, **kwargs)
+
+        return "open", open_
+
+    cases = {
+        "einval": (fsync_refusing(errno.EINVAL, True), True),
+        "ebadf": (fsync_refusing(errno.EBADF, True), True),
+        "eacces": (open_refusing(errno.EACCES), True),
+        "eio": (fsync_refusing(errno.EIO, False), False),
+    }
+    for name, ((function, patched), taken) in cases.items():
         path = tmp_path / f"{name}.zarr"
         create_store(spec, path)
-        monkeypatch.setattr(os, "fsync", refusing(code, directories))
-        if code == errno.EIO:
-            with pytest.raises(OSError, match="Input/output error"):
+        with monkeypatch.context() as m:
+            m.setattr(os, function, patched)
+            if taken:
                 _write_region(str(path), spec, system.index, res, 1.0)
-        else:
-            _write_region(str(path), spec, system.index, res, 1.0)
-        monkeypatch.setattr(os, "fsync", real_fsync)
-        assert (path / "done" / ".".join(map(str, system.index))).exists() == (code == errno.EINVAL)
+            else:
+                with pytest.raises(OSError, match="Input/output error"):
+                    _write_region(str(path), spec, system.index, res, 1.0)
+        assert (path / "done" / ".".join(map(str, system.index))).exists() == taken, name
+
+
+def test_a_new_store_is_on_disk_before_it_appears(tmp_path, monkeypatch):
+    """Every file and folder of a new store (its metadata, the coordinates) is flushed
+    before the store is renamed into place, and the folder holding it after: a crash of
+    the node cannot leave a store whose metadata were lost under flushed regions."""
+    from pathlib import Path
+
+    from railbridge.study.store import create_store
+
+    flushed: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        flushed.append(os.readlink(f"/proc/self/fd/{fd}"))
+        real_fsync(fd)
+
+    path = tmp_path / "s.zarr"
+    with monkeypatch.context() as m:
+        m.setattr(os, "fsync", fsync)
+        create_store(TINY, path)
+    *before, last = flushed
+    assert last == str(tmp_path)
+    tmp = Path(before[-1])  # the store's own folder, flushed last, under its creation name
+    assert tmp.name.startswith(".s.zarr.creating-")
+    written = {p.relative_to(path) for p in path.rglob("*")} | {Path(".")}
+    assert {Path(p).relative_to(tmp) for p in before} == written
+
+
+def test_a_chunk_zarr_deletes_is_gone_on_disk_too(tmp_path, monkeypatch):
+    """Zarr deletes a chunk that is all fill value instead of writing it: the folder that
+    named it is flushed, so the deletion is on disk before the done flag too."""
+    import asyncio
+
+    from railbridge.study.store import SyncedStore
+
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "0.0").write_bytes(b"old")
+    flushed: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        flushed.append(os.readlink(f"/proc/self/fd/{fd}"))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    asyncio.run(SyncedStore(tmp_path).delete("v/0.0"))
+    assert not (tmp_path / "v" / "0.0").exists() and flushed == [str(tmp_path / "v")]

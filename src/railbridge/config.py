@@ -13,7 +13,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import InputError, NumbersOnly, Unit, format_validation_error, model_keys, warn_caller
+from .errors import (
+    InputError,
+    NotANumber,
+    NumbersOnly,
+    Unit,
+    format_validation_error,
+    model_keys,
+    warn_caller,
+)
 from .options import DEFAULTS, AnalysisOptions, Integrator, Model
 from .tomlfile import read_toml
 
@@ -463,6 +471,10 @@ class GridConfig(_Strict):
     @classmethod
     def _range(cls, v: Any) -> Any:
         if isinstance(v, dict):
+            for key in ("start", "stop", "step"):
+                if isinstance(v.get(key), bool | str):  # float() would read true as 1 m
+                    wrong = NotANumber(v[key])
+                    raise ValueError(f"spans.{key} should be {wrong.expected()} (got {wrong!r})")
             try:
                 start, stop, step = float(v["start"]), float(v["stop"]), float(v["step"])
             except (KeyError, TypeError, ValueError):
@@ -497,6 +509,14 @@ class StudyAnalysisConfig(_Strict):
         return _speed_list(v)
 
 
+class ExecutionConfig(_Strict):
+    """``[execution]`` of a study: how it is run and stored, not what it computes."""
+
+    #: bridges per Dask task (checked by the study: an integer >= 1)
+    task_systems: Annotated[int | None, Unit("count")] = None
+    store_peaks: bool | None = None
+
+
 class StudyConfig(_Strict):
     """A study file. ``preset`` picks a built-in study to start from; every other key overrides."""
 
@@ -508,7 +528,7 @@ class StudyConfig(_Strict):
     irregularity: IrregularityConfig = IrregularityConfig()
     analysis: StudyAnalysisConfig = StudyAnalysisConfig()
     statistics: StatisticsConfig | None = None
-    execution: dict[str, int | bool] = Field(default_factory=dict)
+    execution: ExecutionConfig = ExecutionConfig()
 
     def to_spec(self):
         """The :class:`railbridge.study.StudySpec` this file defines."""
@@ -576,9 +596,7 @@ class StudyConfig(_Strict):
         if self.statistics is not None:
             upd["resamples"] = self.statistics.resamples
             upd["pf"] = self.statistics.pf
-        for key, val in self.execution.items():
-            if key not in ("task_systems", "store_peaks"):
-                raise InputError(f"execution.{key}: unknown key (task_systems, store_peaks)")
+        for key, val in self.execution.model_dump(exclude_none=True).items():
             upd[key] = val
         spec = dataclasses.replace(base, **upd)  # StudySpec refuses a grid with a mass <= 0
         if self.preset and not self.description:

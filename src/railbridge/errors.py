@@ -11,6 +11,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
+import pydantic
 from pydantic import BaseModel, model_validator
 
 __all__ = [
@@ -228,6 +229,16 @@ def _table_of(model: type | None, key: str) -> str | None:
     return None
 
 
+def _keys(loc: tuple) -> list[str]:
+    """The keys and list indices a person wrote in a pydantic error location: pydantic puts
+    union members ("tuple[...]", "constrained-int", a union tag) there too."""
+    return [
+        f"[{p}]" if isinstance(p, int) else str(p)
+        for p in loc
+        if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)
+    ]
+
+
 def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: type | None = None) -> str:
     """One line from a pydantic ``ValidationError``: ``key: problem [unit]``.
 
@@ -239,15 +250,14 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: 
     # the members whose type does not even match the input explain nothing.
     wrong_member = {"list_type", "dict_type", "model_type", "model_attributes_type", "tuple_type"}
     errors = [e for e in errors if e["type"] not in wrong_member] or errors
-    # An unknown key usually explains the "missing" errors that come with it.
-    err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
-    # Pydantic puts union members ("tuple[...]", "constrained-int", a union tag) in the
-    # location; keep only the keys and list indices a person wrote.
-    parts = [
-        f"[{p}]" if isinstance(p, int) else str(p)
-        for p in err["loc"]
-        if isinstance(p, int) or (str(p).isidentifier() and str(p) not in _TYPE_NAMES)
-    ]
+    # An unknown key usually explains the "missing" errors that come with it; a boolean or
+    # text where a number belongs explains a union's other members' errors (a list given
+    # for an int-or-list key).
+    err = next(
+        (e for e in errors if e["type"] == "extra_forbidden"),
+        next((e for e in errors if isinstance(e.get("input"), NotANumber)), errors[0]),
+    )
+    parts = _keys(err["loc"])
     loc = ".".join(parts).replace(".[", "[") or "(top level)"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
@@ -259,8 +269,8 @@ def format_validation_error(exc: object, known_keys: Iterable[str] = (), model: 
         msg = "unknown key" + hint
     elif isinstance(err.get("input"), NotANumber):
         msg = f"Input should be {err['input'].expected()} (got {err['input']!r})"
-        # A union's members each refuse it (a number, 'auto'): one problem, said once.
-        errors = [e for e in errors if e is err or e.get("input") is not err["input"]]
+        # A union's members each refuse it (a number, 'auto', a list): one problem, said once.
+        errors = [e for e in errors if e is err or _keys(e["loc"]) != parts[: len(_keys(e["loc"]))]]
     elif err["type"] != "missing" and "input" in err and not _is_table(err["input"]):
         msg = f"{msg} (got {err['input']!r})"
     unit = unit_of(model, tuple(err["loc"]))
@@ -281,6 +291,15 @@ def model_keys(*models: type) -> set[str]:
 _PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
 
 
+_PYDANTIC = os.path.dirname(os.path.abspath(pydantic.__file__)) + os.sep
+
+
+def _in(package: str, filename: str) -> bool:
+    """Whether ``filename`` (a code object's) is a file of ``package``; "<string>" and
+    "<stdin>" are the user's code."""
+    return not filename.startswith("<") and os.path.abspath(filename).startswith(package)
+
+
 def warn_caller(message: str, category: type[Warning]) -> None:
     """``warnings.warn`` attributed to the code that called into railbridge.
 
@@ -288,14 +307,19 @@ def warn_caller(message: str, category: type[Warning]) -> None:
     deeper through :func:`railbridge.simulate.simulate` than through
     :func:`~railbridge.simulate.prepare_simulation`, and in a validator run by pydantic.
     The warning is attributed to the frame just outside the outermost railbridge frame of
-    the stack: the user's line for a library call, the CLI's caller for the command line.
+    the stack, and of pydantic's frames that run railbridge's validators: the user's line
+    for a library call, the CLI's caller for the command line.
     """
     here = inspect.currentframe()
     frame = here.f_back if here is not None else None  # the function that warns
     del here
-    level, outermost = 1, 1
+    level, outermost, inside = 1, 1, False
     while frame is not None:
-        if os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+        name = frame.f_code.co_filename
+        # Pydantic's frames just outside railbridge's run railbridge's validators (a model
+        # built directly, ``AnalysisConfig(speeds=...)``): the caller is beyond them.
+        inside = _in(_PACKAGE, name) or (inside and _in(_PYDANTIC, name))
+        if inside:
             outermost = level
         frame = frame.f_back
         level += 1

@@ -214,7 +214,13 @@ def plot_convergence(
         axes[0].set_ylabel(f"μ [{unit}]")
         axes[0].legend(loc="best")
         axes[1].plot(n, s, "o", ms=3, color="C0", label="σ_Nl (bootstrap)")
-        axes[1].plot(n, a * n**b + c, "-", color="C1", label=f"σ_f = {a:.3g} N^{b:.3f} + {c:.2g}")
+        axes[1].plot(
+            n,
+            a * n**b + c,
+            "-",
+            color="C1",
+            label=f"σ_f = {a:.3g} N^{b:.3f} {'-' if c < 0 else '+'} {abs(c):.2g}",
+        )
         axes[1].set_ylabel(f"σ_Nl [{unit}]")
         axes[1].legend(loc="best")
         sr = relative_slope(n, b)

@@ -15,6 +15,11 @@ Each figure follows the definition in the paper's text and caption (§3.3-§4.4)
 - Figs. 17/18: χ_SLS against χ_EC = 1 + φ, most favourable (highest damping, good rails)
   and most unfavourable (lowest damping, poor rails) combinations.
 
+The paper's combinations are steel damping with poor rails (a = 1) and reinforced-concrete
+damping with good rails (a = 0). A grid without them (the ``quick`` preset) is drawn at its
+nearest: the first of steel, prestressed, reinforced it has with its poorest rails, and
+the last with its best (:func:`extreme_cases`); each figure names the combination drawn.
+
 The paper draws Figs. 12-14, 16 and 17 as 3-D surfaces; here they are maps with the
 value written in each cell (Figs. 12-14, 16) and a scatter against χ_EC (Fig. 17).
 """
@@ -41,10 +46,11 @@ from .study.spec import (
     mass_values,
     paper_frequency_line,
 )
-from .study.summary import GOOD, HIGHEST_DAMPING, LOWEST_DAMPING, POOR, chi_ec_map, select_case, spec_of
+from .study.summary import HIGHEST_DAMPING, LOWEST_DAMPING, chi_ec_map, select_case, spec_of
 
 __all__ = [
     "FREQUENCY_LINE_STYLES",
+    "extreme_cases",
     "study_figures",
 ]
 
@@ -120,9 +126,21 @@ def _map(
     fig.colorbar(mesh, ax=ax, label=label, shrink=0.9)
 
 
-def _note_missing(ax, text: str) -> None:
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, fontsize=9, wrap=True)
-    ax.set_axis_off()
+#: Table 6.6's laws from the least damped (spans of 20 m and more; the paper's ζD1 .. ζD3).
+_DAMPING_ORDER = (LOWEST_DAMPING, "prestressed", HIGHEST_DAMPING)
+
+
+def extreme_cases(ds: xr.Dataset) -> tuple[tuple[str, float], tuple[str, float] | None]:
+    """The most unfavourable and most favourable (damping law, rail quality) of the grid.
+
+    The paper's steel with a = 1 and reinforced with a = 0 when the grid has them; else the
+    first law of :data:`_DAMPING_ORDER` in the grid with its poorest rails, and the last with
+    its best. The favourable one is None when it is the same combination.
+    """
+    laws = [d for d in _DAMPING_ORDER if d in ds.damping.values] or [str(ds.damping.values[0])]
+    qualities = sorted(float(q) for q in ds.quality.values)
+    worst, best = (laws[0], qualities[-1]), (laws[-1], qualities[0])
+    return worst, (best if best != worst else None)
 
 
 # --------------------------------------------------------------------------------------
@@ -301,19 +319,15 @@ def fig10_confidence_bounds(ds: xr.Dataset, path: Path, resamples: int = 500) ->
 def fig12_14_amplification(ds: xr.Dataset, q: str, path: Path) -> list[Path]:
     """Figs. 12 (deflection) and 14 (acceleration): max mean and std amplification."""
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.4))
-    case = select_case(ds, LOWEST_DAMPING, POOR)
+    worst, _ = extreme_cases(ds)
+    case = _selected(ds, worst)
     for ax, stat, title in zip(
         axes, ("mean", "std"), ("(a) mean χ(μ)", "(b) standard deviation χ(σ)"), strict=True
     ):
-        if case is None:
-            _note_missing(ax, f"the grid has no {_case_label(LOWEST_DAMPING, POOR)}")
-            continue
         z = case[f"{stat}_amplification_{q}"].max(("mass", "speed")).values
         _map(ax, fig, ds, z, f"{stat} amplification of the peak {q} [-]")
         ax.set_title(title)
-    fig.suptitle(
-        f"Max amplification of the peak {q} over mass and speed; {_case_label(LOWEST_DAMPING, POOR)}"
-    )
+    fig.suptitle(f"Max amplification of the peak {q} over mass and speed; {_case_label(*worst)}")
     return save(fig, path)
 
 
@@ -341,12 +355,10 @@ def fig15_speed_limits(ds: xr.Dataset, path: Path) -> list[Path]:
     vmax = float(ds.speed.max())
     limits = [v for v in (56.0, 70.0, 84.0) if v <= vmax] or [vmax]
     fig, axes = plt.subplots(1, len(limits), figsize=(4.0 * len(limits), 4.0), sharey=True, squeeze=False)
-    case = select_case(ds, LOWEST_DAMPING, POOR)
+    worst, _ = extreme_cases(ds)
+    case = _selected(ds, worst)
     nf = ds.sizes["frequency"]
     for ax, lim in zip(axes[0], limits, strict=True):
-        if case is None:
-            _note_missing(ax, f"the grid has no {_case_label(LOWEST_DAMPING, POOR)}")
-            continue
         z = case["chi_sls_acceleration"].where(case.speed <= lim).max(("mass", "speed")).values
         for j in range(nf):
             ax.plot(ds.span.values, z[:, j], label=_line_label(ds, j), ms=4, **_line_style(ds, j))
@@ -355,25 +367,23 @@ def fig15_speed_limits(ds: xr.Dataset, path: Path) -> list[Path]:
     axes[0, 0].set_ylabel("χ_SLS of the peak acceleration [-]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=5, fontsize=8)
-    fig.suptitle(f"χ_SLS of the peak acceleration, pf = 1e-3; {_case_label(LOWEST_DAMPING, POOR)}")
+    fig.suptitle(f"χ_SLS of the peak acceleration, pf = 1e-3; {_case_label(*worst)}")
     return save(fig, path)
 
 
-def _extremes(ds: xr.Dataset) -> list[tuple[str, str, xr.Dataset | None, str]]:
-    return [
-        (
-            "most unfavourable",
-            _case_label(LOWEST_DAMPING, POOR),
-            select_case(ds, LOWEST_DAMPING, POOR),
-            _UNFAVOURABLE,
-        ),
-        (
-            "most favourable",
-            _case_label(HIGHEST_DAMPING, GOOD),
-            select_case(ds, HIGHEST_DAMPING, GOOD),
-            _FAVOURABLE,
-        ),
-    ]
+def _selected(ds: xr.Dataset, case: tuple[str, float]) -> xr.Dataset:
+    selected = select_case(ds, *case)
+    assert selected is not None  # extreme_cases picks from the grid
+    return selected
+
+
+def _extremes(ds: xr.Dataset) -> list[tuple[str, str, xr.Dataset, str]]:
+    """(name, label, the store at it, colour) of each extreme combination of the grid."""
+    worst, best = extreme_cases(ds)
+    out = [("most unfavourable", _case_label(*worst), _selected(ds, worst), _UNFAVOURABLE)]
+    if best is not None:
+        out.append(("most favourable", _case_label(*best), _selected(ds, best), _FAVOURABLE))
+    return out
 
 
 def fig17_chi_sls_vs_chi_ec(ds: xr.Dataset, path: Path) -> list[Path]:
@@ -383,8 +393,6 @@ def fig17_chi_sls_vs_chi_ec(ds: xr.Dataset, path: Path) -> list[Path]:
     for ax, q in zip(axes, ("deflection", "acceleration"), strict=True):
         top = 1.0
         for name, label, case, colour in _extremes(ds):
-            if case is None:
-                continue
             z = case[f"chi_sls_{q}"].max(("mass", "speed")).values
             ax.scatter(ec.ravel(), z.ravel(), s=18, color=colour, label=f"{name}: {label}")
             top = max(top, float(np.nanmax(z)) if np.isfinite(z).any() else 1.0)
@@ -415,8 +423,6 @@ def fig18_per_frequency_line(ds: xr.Dataset, path: Path) -> list[Path]:
             ax = axes[r, j]
             st = _line_style(ds, j)
             for name, _, case, colour in _extremes(ds):
-                if case is None:
-                    continue
                 z = case[f"chi_sls_{q}"].max(("mass", "speed")).values[:, j]
                 ax.plot(
                     spans, z, color=colour, linestyle=st["linestyle"], marker=st["marker"], ms=4, label=name
@@ -429,12 +435,10 @@ def fig18_per_frequency_line(ds: xr.Dataset, path: Path) -> list[Path]:
         axes[r, 0].set_ylabel(f"χ of the peak {q} [-]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8)
-    fig.suptitle(
-        "χ_SLS (pf = 1e-3, max over mass and speed) and χ_EC per frequency line\n"
-        f"unfavourable: {_case_label(LOWEST_DAMPING, POOR)}; "
-        f"favourable: {_case_label(HIGHEST_DAMPING, GOOD)}",
-        fontsize=9,
-    )
+    # One line per combination: two on one line were wider than a two-line grid's figure.
+    cases = "\n".join(f"{name}: {label}" for name, label, _, _ in _extremes(ds))
+    title = "χ_SLS (pf = 1e-3, max over mass and speed) and χ_EC per frequency line"
+    fig.suptitle(f"{title}\n{cases}", fontsize=9)
     return save(fig, path)
 
 

@@ -198,7 +198,12 @@ def create_store(spec: StudySpec, path: str | Path) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             _template(spec).to_zarr(tmp, mode="w-", compute=False, consolidated=False, zarr_format=2)
+        # On disk before it appears: a crash of the node cannot leave a store whose
+        # metadata were lost (its flushed regions would be unreadable).
+        _fsync_tree(tmp)
         tmp.rename(path)
+        if os.name == "posix":
+            _fsync(path.parent, directory=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -227,21 +232,51 @@ class SyncedStore(LocalStore):
         if os.name == "posix":  # where a directory can be opened and flushed
             await asyncio.to_thread(_fsync_entry, self.root / key)
 
+    async def delete(self, key: str) -> None:
+        # Zarr deletes a chunk that is all fill value instead of writing it.
+        await super().delete(key)
+        if os.name == "posix" and (self.root / key).parent.is_dir():
+            await asyncio.to_thread(_fsync, (self.root / key).parent, True)
+
+
+def _fsync(path: Path, directory: bool = False) -> None:
+    """Flush a file or a directory to disk.
+
+    Some systems cannot open a directory (EACCES) or flush one (EINVAL, EBADF): a
+    directory is then skipped, as PostgreSQL's ``fsync_fname`` does; a file's failed
+    flush is an error.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        if directory and exc.errno == errno.EACCES:
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if not (directory and exc.errno in (errno.EINVAL, errno.EBADF)):
+            raise
+    finally:
+        os.close(fd)
+
 
 def _fsync_entry(path: Path) -> None:
     """Flush a file, then the directory that names it (zarr writes a chunk to a temporary
     file and renames it into place: the rename is durable once the directory is)."""
-    for p in (path, path.parent):
-        fd = os.open(p, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        except OSError as exc:
-            # Some file systems cannot flush a directory (EINVAL, EBADF), as PostgreSQL's
-            # fsync_fname allows for; a file's failed flush is an error.
-            if p == path or exc.errno not in (errno.EINVAL, errno.EBADF):
-                raise
-        finally:
-            os.close(fd)
+    _fsync(path)
+    _fsync(path.parent, directory=True)
+
+
+def _fsync_tree(root: Path) -> None:
+    """Flush every file and directory under ``root`` (a new store, before it is renamed
+    into place)."""
+    if os.name != "posix":
+        return
+    for folder, _, files in os.walk(root, topdown=False):
+        for name in files:
+            _fsync(Path(folder) / name)
+        _fsync(Path(folder), directory=True)
 
 
 def open_store(path: str | Path) -> xr.Dataset:
