@@ -289,8 +289,6 @@ def model_keys(*models: type) -> set[str]:
 
 
 _PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
-
-
 _PYDANTIC = os.path.dirname(os.path.abspath(pydantic.__file__)) + os.sep
 
 
