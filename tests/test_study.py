@@ -339,7 +339,7 @@ def _assert_every_figure_draws_the_grid(ds, outdir, monkeypatch):
             data += [c.get_offsets() for c in ax.collections if isinstance(c, PathCollection)]
             assert ax.axison and any(np.isfinite(np.asarray(d, float)).any() for d in data), name
         plt.close(fig)
-    title = drawn["fig12_amplification_deflection"]._suptitle.get_text()
+    title = drawn["fig12_amplification_deflection"].get_suptitle()
     assert title.endswith("prestressed damping (EN 1991-2 Table 6.6), a = 1")
     (worst, best) = sf.extreme_cases(ds)
     assert worst == ("prestressed", 1.0) and best == ("prestressed", 0.5)
@@ -935,7 +935,7 @@ def test_a_chunk_zarr_deletes_is_gone_on_disk_too(tmp_path, monkeypatch):
     named it is flushed, so the deletion is on disk before the done flag too."""
     import asyncio
 
-    from railbridge.study.store import SyncedStore
+    from railbridge.study.synced import SyncedStore
 
     (tmp_path / "v").mkdir()
     (tmp_path / "v" / "0.0").write_bytes(b"old")

@@ -17,8 +17,8 @@ Each figure follows the definition in the paper's text and caption (§3.3-§4.4)
 
 The paper's combinations are steel damping with poor rails (a = 1) and reinforced-concrete
 damping with good rails (a = 0). A grid without them (the ``quick`` preset) is drawn at its
-nearest: the first of steel, prestressed, reinforced it has with its poorest rails, and
-the last with its best (:func:`extreme_cases`); each figure names the combination drawn.
+nearest: its least damped law with its poorest rails, and its most damped with its best
+(:func:`extreme_cases`); each figure names the combination drawn.
 
 The paper draws Figs. 12-14, 16 and 17 as 3-D surfaces; here they are maps with the
 value written in each cell (Figs. 12-14, 16) and a scatter against χ_EC (Fig. 17).
@@ -34,7 +34,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import xarray as xr
 
-from .eurocode import frequency_lower, frequency_upper
+from .eurocode import damping_lower_limit, frequency_lower, frequency_upper
 from .plots import save, style
 from .study import preset
 from .study.spec import (
@@ -126,18 +126,15 @@ def _map(
     fig.colorbar(mesh, ax=ax, label=label, shrink=0.9)
 
 
-#: Table 6.6's laws from the least damped (spans of 20 m and more; the paper's ζD1 .. ζD3).
-_DAMPING_ORDER = (LOWEST_DAMPING, "prestressed", HIGHEST_DAMPING)
-
-
 def extreme_cases(ds: xr.Dataset) -> tuple[tuple[str, float], tuple[str, float] | None]:
     """The most unfavourable and most favourable (damping law, rail quality) of the grid.
 
     The paper's steel with a = 1 and reinforced with a = 0 when the grid has them; else the
-    first law of :data:`_DAMPING_ORDER` in the grid with its poorest rails, and the last with
-    its best. The favourable one is None when it is the same combination.
+    grid's least damped law (EN 1991-2 Table 6.6 at spans of 20 m and more, the paper's
+    ζD1 < ζD2 < ζD3) with its poorest rails, and its most damped with its best. The
+    favourable one is None when it is the same combination.
     """
-    laws = [d for d in _DAMPING_ORDER if d in ds.damping.values] or [str(ds.damping.values[0])]
+    laws = sorted(map(str, ds.damping.values), key=lambda law: float(damping_lower_limit(20.0, law)))
     qualities = sorted(float(q) for q in ds.quality.values)
     worst, best = (laws[0], qualities[-1]), (laws[-1], qualities[0])
     return worst, (best if best != worst else None)

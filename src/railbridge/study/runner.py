@@ -47,7 +47,6 @@ from .store import (
     GRID_DIMS,
     NOT_ESTIMABLE,
     WARNING_CHARS,
-    SyncedStore,
     create_store,
     creating_path,
     open_store,
@@ -253,7 +252,10 @@ def _wait_for_store(path: str, timeout: float = 600.0) -> None:
 
 
 def _write_region(path: str, spec: StudySpec, idx: tuple[int, ...], res: xr.Dataset, seconds: float) -> None:
-    """Write one system's region, flushed to disk (:class:`SyncedStore`), then flag it done."""
+    """Write one system's region, flushed to disk (:class:`~.synced.SyncedStore`), then flag
+    it done."""
+    from .synced import SyncedStore
+
     region = {d: slice(i, i + 1) for d, i in zip(GRID_DIMS, idx, strict=True)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
@@ -336,8 +338,8 @@ def run_study(
     dict
         ``systems``, ``already_done``, ``tasks``, ``failed`` (systems not done, with
         ``errors``), ``seconds`` and ``cluster_seconds`` [s], ``workers``; ``notes``, when
-        there are any, about the cluster (an external one whose workers run with Dask's
-        ``MALLOC_TRIM_THRESHOLD_``).
+        there are any, about the cluster (its workers run with Dask's
+        ``MALLOC_TRIM_THRESHOLD_``: an external cluster's, or inherited from this process).
 
     Raises
     ------
@@ -626,6 +628,10 @@ def _prepare_worker() -> None:
         importlib.import_module(module)
 
 
+#: What the variable cost, measured (see :data:`WORKER_CONFIG`), for the notes about it.
+_MALLOC_COST = "which made a study's bridges 7-10 % slower here"
+
+
 def _malloc_trim_setting() -> str | None:
     """A worker's ``MALLOC_TRIM_THRESHOLD_`` (run on each worker of an external cluster)."""
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
@@ -641,8 +647,8 @@ def _malloc_note(client) -> str | None:
         return None
     return (
         f"the cluster's workers run with MALLOC_TRIM_THRESHOLD_={', '.join(trims)} (Dask's nanny "
-        "sets 65536), which made a study's bridges 7-10 % slower here; the README's Execution "
-        "section gives the Dask setting that leaves glibc's default"
+        f"sets 65536), {_MALLOC_COST}; the README's Execution section gives the Dask setting "
+        "that leaves glibc's default"
     )
 
 
@@ -658,8 +664,8 @@ def _inherited_malloc_note() -> str | None:
     return (
         f"this process's environment has MALLOC_TRIM_THRESHOLD_={trim}, which the study's "
         "workers inherit (a Dask cluster started earlier in this process with Dask's defaults "
-        "leaves it there); it made a study's bridges 7-10 % slower here. Unset it before the "
-        "study (in Python, os.environ.pop) for glibc's default"
+        f"leaves it there), {_MALLOC_COST}. Unset it before the study (in Python, "
+        "os.environ.pop) for glibc's default"
     )
 
 

@@ -9,7 +9,6 @@ anything that is not an intact study store of format :data:`STORE_FORMAT`.
 
 from __future__ import annotations
 
-import asyncio
 import errno
 import json
 import os
@@ -20,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import xarray as xr
-from zarr.storage import LocalStore
 
 from .. import __version__
 from ..errors import require
@@ -38,7 +36,6 @@ __all__ = [
     "open_store",
     "check_store",
     "store_spec",
-    "SyncedStore",
 ]
 
 
@@ -213,30 +210,6 @@ def creating_path(path: Path, pid: int | str | None = None) -> Path:
     """Where :func:`create_store` writes a store before moving it to ``path``: a hidden
     sibling named for the creating process (``pid="*"``: the pattern of every such name)."""
     return path.with_name(f".{path.name}.creating-{os.getpid() if pid is None else pid}")
-
-
-class SyncedStore(LocalStore):
-    """A Zarr local store that flushes every file it writes to disk, with its directory
-    entry, before the write returns.
-
-    A system's ``done`` flag is written after its region: through this store the flag
-    never reaches the disk before the region's data, so a crash of the node loses the flag
-    with the data and a resumed run recomputes the system, where it could otherwise find
-    a flag over chunks that read back as fill values. It flushes only the files the write
-    touched: ``os.sync()``, used before, waited for every file system of the node (on a
-    shared cluster node, every other job's writes too).
-    """
-
-    async def set(self, key: str, value) -> None:
-        await super().set(key, value)
-        if os.name == "posix":  # where a directory can be opened and flushed
-            await asyncio.to_thread(_fsync_entry, self.root / key)
-
-    async def delete(self, key: str) -> None:
-        # Zarr deletes a chunk that is all fill value instead of writing it.
-        await super().delete(key)
-        if os.name == "posix" and (self.root / key).parent.is_dir():
-            await asyncio.to_thread(_fsync, (self.root / key).parent, True)
 
 
 def _fsync(path: Path, directory: bool = False) -> None:
